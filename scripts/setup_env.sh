@@ -1,0 +1,85 @@
+#!/usr/bin/env bash
+# Set up everything codesign_ros needs on a fresh Debian machine, and nothing twice:
+#   1. Debian packages (EvoGym's build needs cmake, a C++ compiler and the GL/X headers)
+#   2. a project virtual environment (.venv) with the pinned wheels of requirements.txt
+#   3. EvoGym 2.0.0 built from PyPI's sdist with pybind11 2.13.6 headers and numpy 2,
+#      cached as a wheel under .cache/wheels (built once, rebuilt only when missing)
+#   4. codesign_ros itself, installed in editable mode
+# A stamp in .venv records what was installed; a second run with the same inputs does nothing.
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+PYTHON="${PYTHON:-python3.11}"
+VENV="$ROOT/.venv"
+CACHE="$ROOT/.cache"
+EVOGYM_VERSION=2.0.0
+PYBIND11_VERSION=2.13.6
+
+log() { printf '[setup] %s\n' "$*"; }
+
+# --- 1. Debian packages -------------------------------------------------------------------
+APT_PACKAGES=(cmake g++ make libgl-dev libglu1-mesa-dev libxrandr-dev libxinerama-dev
+              libxcursor-dev libxi-dev iproute2)
+missing=()
+for p in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  log "installing Debian packages: ${missing[*]}"
+  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+# --- 2. virtual environment ---------------------------------------------------------------
+stamp_inputs() { cat requirements.txt scripts/setup_env.sh setup.py; }
+want="$(stamp_inputs | sha256sum | cut -d' ' -f1)"
+STAMP="$VENV/.codesign_ros-installed"
+if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && [ -x "$VENV/bin/python" ]; then
+  exit 0   # already set up with exactly these inputs
+fi
+
+if [ ! -x "$VENV/bin/python" ]; then
+  log "creating $VENV with $($PYTHON --version)"
+  "$PYTHON" -m venv "$VENV"
+fi
+PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
+# torch first, alone: the CPU build of 2.13.0 lies on this machine's disk; asking for it by
+# exact version keeps pip from resolving a multi-GB CUDA build.
+"${PIP[@]}" install "torch==2.13.0"
+"${PIP[@]}" install -r requirements.txt
+
+# --- 3. EvoGym, patched and cached --------------------------------------------------------
+pytag="$("$VENV/bin/python" -c 'import sys; print(f"cp{sys.version_info.major}{sys.version_info.minor}")')"
+mkdir -p "$CACHE/wheels"
+wheel="$(ls "$CACHE"/wheels/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl 2>/dev/null | head -n1 || true)"
+if [ -z "$wheel" ]; then
+  log "building EvoGym $EVOGYM_VERSION for $pytag (once; cached in .cache/wheels)"
+  src="$CACHE/src"; rm -rf "$src"; mkdir -p "$src"
+  "${PIP[@]}" download --no-deps --no-binary :all: --ignore-requires-python \
+      "evogym==$EVOGYM_VERSION" "pybind11==$PYBIND11_VERSION" -d "$src"
+  tar -xzf "$src/evogym-$EVOGYM_VERSION.tar.gz" -C "$src"
+  tar -xzf "$src/pybind11-$PYBIND11_VERSION.tar.gz" -C "$src"
+  ev="$src/evogym-$EVOGYM_VERSION"
+  # pybind11 2.9 (bundled) does not compile against CPython 3.11+; swap in 2.13.6's headers.
+  rm -rf "$ev/evogym/simulator/externals/pybind11/include/pybind11"
+  cp -r "$src/pybind11-$PYBIND11_VERSION/pybind11/include/pybind11" \
+        "$ev/evogym/simulator/externals/pybind11/include/pybind11"
+  # The sdist pins Python < 3.11 and numpy < 2; the code runs on both (verified on all tasks).
+  sed -i -e 's/requires-python = ">=3.7, <3.11"/requires-python = ">=3.7"/' \
+         -e 's/"numpy<2.0.0"/"numpy"/' "$ev/pyproject.toml"
+  grep -q '"numpy<2' "$ev/pyproject.toml" && { echo "evogym pyproject patch failed" >&2; exit 1; }
+  # Build with the system cmake (3.25): the cmake 4 wheel rejects the sdist's old minimum.
+  PATH="/usr/bin:$PATH" "${PIP[@]}" wheel --no-deps --no-build-isolation "$ev" -w "$CACHE/wheels"
+  wheel="$(ls "$CACHE"/wheels/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl | head -n1)"
+  rm -rf "$src"
+fi
+"${PIP[@]}" install --no-deps --force-reinstall "$wheel"
+
+# --- 4. codesign_ros ----------------------------------------------------------------------
+"${PIP[@]}" install --no-deps --no-build-isolation -e .
+"$VENV/bin/python" -c "import evogym, torch, torch_geometric, rclpy, codesign_ros" \
+  || { echo "set-up finished but an import fails" >&2; exit 1; }
+echo "$want" > "$STAMP"
+log "environment ready: $VENV"

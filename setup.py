@@ -1,0 +1,31 @@
+"""ament_python packaging of codesign_ros (ARCHITECTURE.md section 3)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "codesign_ros"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/msg_schemas", glob("msg_schemas/*.json")),
+    ],
+    package_data={PACKAGE: ["data/*.yaml"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="codesign_ros developers",
+    maintainer_email="codesign-ros@example.org",
+    description="GNN-driven co-design of soft voxel robots in EvoGym, with ROS 2 nodes.",
+    license="MIT",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "codesign = codesign_ros.cli:main",
+        ],
+    },
+)
