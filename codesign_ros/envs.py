@@ -1,0 +1,210 @@
+"""EvoGym tasks behind one small interface: flat observations for MLPs, graph ones for GATs.
+
+Every EvoGym task's observation is the task's own features around one block of the robot's
+point-mass positions relative to its centre of mass, laid out as [x_0..x_{N-1}, y_0..y_{N-1}]
+(EvoGym's ``get_relative_pos_obs``). ``ObsLayout`` finds that block in the live observation, so
+the same code serves any task: Pusher-v1/Thrower-v0/Carrier-v1 put 6 task features first (robot
+COM velocity, box position relative to the robot, box velocity), Catcher-v0 puts 7 (box
+relative position, robot and box velocity, box orientation).
+
+Actions: a policy emits u (one entry per actuator). In the default ``centered`` mode the
+simulator gets 1.1 + 0.5 * clip(u, -1, 1), so an untrained policy (u ~ 0) holds each actuator at
+mid-range; ``raw`` mode hands u to EvoGym as is (which clips to [0.6, 1.6], so u ~ 0 means fully
+contracted). ARCHITECTURE.md measured the centered mode to learn about twice as fast.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import random
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .graph import VOXEL_SIZE, BodyGraph, build_graph
+from .morphology import check_body
+
+PAPER_TASKS = ("Pusher-v1", "Thrower-v0", "Carrier-v1", "Catcher-v0")
+ACTION_MODES = ("centered", "raw")
+ACTION_LOW, ACTION_HIGH = 0.6, 1.6
+
+
+class UnknownTaskError(ValueError):
+    """A task id that is not a registered EvoGym environment."""
+
+
+def _import_evogym():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # evogym imports the deprecated pkg_resources
+        with contextlib.redirect_stdout(io.StringIO()):  # and prints a banner
+            import evogym.envs  # noqa: F401  (registers the tasks with gymnasium)
+    import gymnasium
+    return gymnasium
+
+
+@lru_cache(maxsize=1)
+def evogym_tasks() -> tuple[str, ...]:
+    """All task ids EvoGym registers."""
+    gym = _import_evogym()
+    return tuple(sorted(k for k, spec in gym.registry.items()
+                        if str(spec.entry_point).startswith("evogym.")))
+
+
+def check_task(task: str) -> str:
+    if task not in evogym_tasks():
+        raise UnknownTaskError(
+            f"unknown task {task!r}; EvoGym tasks are: {', '.join(evogym_tasks())}")
+    return task
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Where the robot's relative point positions sit in a task's flat observation.
+
+    obs = [task features (pre) | x_0..x_{N-1} | y_0..y_{N-1} | task features (post)]
+    """
+
+    pre: int
+    num_points: int
+    post: int
+
+    @property
+    def dim(self) -> int:
+        return self.pre + 2 * self.num_points + self.post
+
+    @property
+    def task_dim(self) -> int:
+        return self.pre + self.post
+
+    def task_columns(self) -> np.ndarray:
+        """Indices of the task's own (body-independent) features, in order."""
+        start = self.pre + 2 * self.num_points
+        return np.concatenate([np.arange(self.pre), np.arange(start, start + self.post)])
+
+    def x_column(self, node: int) -> int:
+        return self.pre + node
+
+    def y_column(self, node: int) -> int:
+        return self.pre + self.num_points + node
+
+
+def _find_layout(obs: np.ndarray, rel: np.ndarray, task: str) -> ObsLayout:
+    n2 = rel.size
+    for offset in range(obs.size - n2 + 1):
+        if np.allclose(obs[offset:offset + n2], rel, atol=1e-9):
+            return ObsLayout(pre=offset, num_points=n2 // 2, post=obs.size - offset - n2)
+    raise ValueError(f"{task}: cannot find the robot's relative positions in its observation")
+
+
+def action_to_sim(u: np.ndarray, mode: str) -> np.ndarray:
+    """Map policy outputs to actuator targets in [0.6, 1.6]."""
+    if mode == "centered":
+        return 1.1 + 0.5 * np.clip(u, -1.0, 1.0)
+    return np.clip(u, ACTION_LOW, ACTION_HIGH)
+
+
+class RobotEnv:
+    """One EvoGym episode stream for one body: reset/step plus the observations both policies use.
+
+    ``step`` returns (obs, reward, terminated, truncated). The episode is truncated at the task's
+    full length (its registered ``max_episode_steps``) unless ``max_steps`` is given.
+    """
+
+    LOCAL_FEATURES = 8  # rel. position (2), velocity (2), material mix of rigid/soft/h/v (4)
+
+    def __init__(self, task: str, body, action_mode: str = "centered",
+                 max_steps: int | None = None):
+        check_task(task)
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        self.task = task
+        self.body = check_body(body)
+        self.graph: BodyGraph = build_graph(self.body)
+        self.action_mode = action_mode
+        gym = _import_evogym()
+        with contextlib.redirect_stdout(io.StringIO()):
+            self._env = gym.make(task, body=self.body, disable_env_checker=True)
+        self._sim_env = self._env.unwrapped
+        spec_steps = self._env.spec.max_episode_steps
+        self.max_steps = int(max_steps or spec_steps)
+        self._t = 0
+        obs, _ = self._env.reset()
+        self.layout = _find_layout(np.asarray(obs, dtype=np.float64),
+                                   self._sim_env.get_relative_pos_obs("robot"), task)
+        if self.layout.num_points != self.graph.num_nodes:
+            raise RuntimeError(f"simulator has {self.layout.num_points} robot points, "
+                               f"BuildGraph {self.graph.num_nodes}")
+        self.num_actuators = self.graph.num_actuators
+        self._materials = self.graph.node_materials[:, 1:].astype(np.float32)
+
+    @property
+    def obs_dim(self) -> int:
+        return self.layout.dim
+
+    @property
+    def node_feature_dim(self) -> int:
+        return self.LOCAL_FEATURES + self.layout.task_dim
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        # Some tasks (Catcher-v0) place their objects with Python's global `random`.
+        if seed is not None:
+            random.seed(int(seed))
+        with contextlib.redirect_stdout(io.StringIO()):
+            obs, _ = self._env.reset(seed=None if seed is None else int(seed))
+        self._t = 0
+        return np.asarray(obs, dtype=np.float32)
+
+    def step(self, u: np.ndarray):
+        action = action_to_sim(np.asarray(u, dtype=np.float64), self.action_mode)
+        with contextlib.redirect_stdout(io.StringIO()):  # EvoGym prints on unstable sims
+            obs, reward, terminated, _, _ = self._sim_env.step(action)
+        self._t += 1
+        truncated = (not terminated) and self._t >= self.max_steps
+        return np.asarray(obs, dtype=np.float32), float(reward), bool(terminated), truncated
+
+    def point_positions(self) -> np.ndarray:
+        """[N, 2] world positions of the robot's point masses now."""
+        s = self._sim_env
+        return s.object_pos_at_time(s.get_time(), "robot").T.copy()
+
+    def point_velocities(self) -> np.ndarray:
+        s = self._sim_env
+        return s.object_vel_at_time(s.get_time(), "robot").T.copy()
+
+    def graph_obs(self, obs: np.ndarray) -> np.ndarray:
+        """Node features [N, F] of the current state, built from the flat obs ``obs``.
+
+        Columns: position relative to the centre of mass (x, y), velocity (vx, vy), fraction of
+        rigid/soft/h-act/v-act voxels among those using the node, then the task's own features
+        (the same on every node).
+        """
+        lay, n = self.layout, self.layout.num_points
+        rel = np.stack([obs[lay.pre:lay.pre + n], obs[lay.pre + n:lay.pre + 2 * n]], axis=1)
+        vel = self.point_velocities().astype(np.float32)
+        task = np.broadcast_to(obs[lay.task_columns()], (n, lay.task_dim))
+        return np.concatenate([rel, vel, self._materials, task], axis=1).astype(np.float32)
+
+    def close(self):
+        with contextlib.suppress(Exception):
+            self._env.close()
+
+
+@lru_cache(maxsize=64)
+def _layout_for(task: str, key: str) -> tuple[ObsLayout, int, int]:
+    from .morphology import body_from_hash
+    env = RobotEnv(task, body_from_hash(key))
+    try:
+        return env.layout, env.node_feature_dim, env.num_actuators
+    finally:
+        env.close()
+
+
+def describe(task: str, body) -> tuple[ObsLayout, int, int]:
+    """(ObsLayout, node feature dim, number of actuators) of ``body`` on ``task``, cached."""
+    from .morphology import body_hash
+    return _layout_for(check_task(task), body_hash(check_body(body)))
+
+
+EDGE_SCALE = 1.0 / VOXEL_SIZE  # edge features are given to the GAT in voxel units

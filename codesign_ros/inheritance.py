@@ -1,0 +1,121 @@
+"""Inheritance of a parent's trained controller by a mutated child.
+
+MapWeights (the paper's Algorithm 2), for GAT actor-critics. Let the parent have actuators
+P_1..P_Ap and the child C_1..C_Ac, each identified by its voxel cell (row, col) on the shared grid.
+
+    1. child  <- a fresh actor-critic for the child body (seeded)
+    2. copy GAT layers, MLP hidden layers and the observation normaliser whole (their shapes do
+       not depend on the body)
+    3. for each child actuator k whose cell holds a parent actuator m:
+           actor_out.weight[k, :] <- parent actor_out.weight[m, :]
+           actor_out.bias[k]      <- parent actor_out.bias[m]
+           log_std[k]             <- parent log_std[m]
+       child actuators with no parent counterpart keep their fresh random rows; parent
+       actuators absent in the child are dropped
+    4. copy the critic whole (its output is one value for any body)
+
+Node correspondence (graph.node_correspondence) matches sensors by grid position; GAT weights
+are shared by all nodes, so it is reported rather than needed for copying.
+
+MLP transfer (Harada & Iba 2024; method ``mlp-transfer``). The first layer of the actor and of the
+critic reads the flat observation [task features | x_0..x_{N-1} | y_0..y_{N-1} | task features]
+(envs.ObsLayout). For W1 [H, D_child]:
+
+    W1[:, task columns]     <- parent W1[:, task columns]         one to one
+    W1[:, x_i], W1[:, y_i]  <- parent W1[:, x_j], parent W1[:, y_j]   for child node i matched to
+                                                                     parent node j by grid position
+    unmatched child nodes keep their fresh columns; the bias b1 and all hidden layers are copied;
+    actor output rows and log-std by actuator cell as above; the critic's output layer whole.
+    The observation normaliser starts fresh (the input's meaning per column has changed).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .envs import describe
+from .graph import actuator_correspondence, build_graph, node_correspondence
+from .morphology import check_body
+from .policies import ActorCritic, GATActorCritic, MLPActorCritic, make_actor_critic
+
+
+@dataclass(frozen=True)
+class Mapping:
+    """How child parts were matched to the parent: -1 where the child part is new."""
+
+    nodes: np.ndarray      # [N_child]
+    actuators: np.ndarray  # [A_child]
+
+    @property
+    def matched_actuators(self) -> int:
+        return int((self.actuators >= 0).sum())
+
+
+def _copy_rows(dst: torch.Tensor, src: torch.Tensor, match: np.ndarray) -> None:
+    keep = np.flatnonzero(match >= 0)
+    if len(keep):
+        dst[torch.as_tensor(keep)] = src[torch.as_tensor(match[keep])]
+
+
+def _copy_module(dst: torch.nn.Module, src: torch.nn.Module) -> None:
+    dst.load_state_dict(src.state_dict())
+
+
+def _map_actor_outputs(child: ActorCritic, parent: ActorCritic, act_match: np.ndarray) -> None:
+    _copy_rows(child.actor_out.weight, parent.actor_out.weight, act_match)
+    _copy_rows(child.actor_out.bias, parent.actor_out.bias, act_match)
+    _copy_rows(child.log_std, parent.log_std, act_match)
+
+
+def _map_first_layer(dst: torch.nn.Linear, src: torch.nn.Linear, child_layout, parent_layout,
+                     node_match: np.ndarray) -> None:
+    cols_c = child_layout.task_columns()
+    cols_p = parent_layout.task_columns()
+    dst.weight[:, torch.as_tensor(cols_c)] = src.weight[:, torch.as_tensor(cols_p)]
+    for i, j in enumerate(node_match):
+        if j >= 0:
+            dst.weight[:, child_layout.x_column(i)] = src.weight[:, parent_layout.x_column(j)]
+            dst.weight[:, child_layout.y_column(i)] = src.weight[:, parent_layout.y_column(j)]
+    dst.bias.copy_(src.bias)
+
+
+def map_weights(parent_actor_critic: ActorCritic, parent_body, child_body, task: str,
+                seed: int | None = None, return_mapping: bool = False):
+    """The child's initial actor-critic, inherited from the parent's (see module docstring).
+
+    GAT parents get MapWeights, MLP parents the Harada & Iba transfer. ``seed`` fixes the fresh
+    rows of new actuators (and new MLP input columns).
+    """
+    parent = parent_actor_critic
+    parent_body, child_body = check_body(parent_body), check_body(child_body)
+    if not np.array_equal(parent.body, parent_body):
+        raise ValueError("parent_body is not the body the parent actor-critic was built for")
+    if parent_body.shape != child_body.shape:
+        raise ValueError(f"parent and child bodies must share a grid: {parent_body.shape} vs "
+                         f"{child_body.shape}")
+    if parent.task != task:
+        raise ValueError(f"the parent was trained on {parent.task}, not {task}")
+    child = make_actor_critic(parent.method, child_body, task, parent.config, seed=seed)
+    g_parent, g_child = build_graph(parent_body), build_graph(child_body)
+    mapping = Mapping(nodes=node_correspondence(g_child, g_parent),
+                      actuators=actuator_correspondence(g_child, g_parent))
+    with torch.no_grad():
+        if isinstance(parent, GATActorCritic):
+            for name in ("obs_norm", "actor_gat", "critic_gat", "actor_body", "critic_body",
+                         "critic_out"):
+                _copy_module(getattr(child, name), getattr(parent, name))
+        elif isinstance(parent, MLPActorCritic):
+            lay_c, _, _ = describe(task, child_body)
+            lay_p, _, _ = describe(task, parent_body)
+            for name in ("actor_body", "critic_body"):
+                dst, src = getattr(child, name), getattr(parent, name)
+                _map_first_layer(dst[0], src[0], lay_c, lay_p, mapping.nodes)
+                for layer_dst, layer_src in list(zip(dst, src))[1:]:
+                    _copy_module(layer_dst, layer_src)
+            _copy_module(child.critic_out, parent.critic_out)
+        else:
+            raise TypeError(f"cannot inherit from {type(parent).__name__}")
+        _map_actor_outputs(child, parent, mapping.actuators)
+    return (child, mapping) if return_mapping else child

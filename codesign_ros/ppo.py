@@ -1,0 +1,302 @@
+"""PPO for one robot, at EvoGym's co-design settings (the algorithm in one place, as CleanRL).
+
+Per update: ``num_envs`` environments each take ``num_steps`` steps with the stochastic policy;
+rewards are scaled by a running std of the discounted return; time-limit truncations bootstrap
+from the critic; GAE(gamma, lambda) gives advantages; then ``update_epochs`` passes over
+``num_minibatches`` shuffled minibatches minimise
+
+    L = -min(r A, clip(r, 1 +- clip_coef) A) + vf_coef * 0.5 max((V - R)^2, (V_clip - R)^2)
+        - ent_coef * H[pi]
+
+with Adam and gradient-norm clipping. Every ``eval_interval`` updates (and before the first) the
+deterministic policy (the Gaussian mean) plays one full-length episode; the robot's fitness is
+the best of these evaluation returns.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from .envs import ACTION_MODES, RobotEnv
+from .policies import ActorCritic
+
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters; defaults are EvoGym's co-design runs."""
+
+    learning_rate: float = 2.5e-4
+    """Adam step size"""
+    adam_eps: float = 1e-5
+    """Adam epsilon"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    clip_coef: float = 0.1
+    """PPO ratio clip (also used for the value clip)"""
+    ent_coef: float = 0.01
+    """entropy bonus weight"""
+    vf_coef: float = 0.5
+    """value loss weight"""
+    max_grad_norm: float = 0.5
+    """global gradient-norm clip"""
+    num_steps: int = 128
+    """steps per environment per update"""
+    num_envs: int = 4
+    """parallel environments"""
+    update_epochs: int = 4
+    """passes over each rollout"""
+    num_minibatches: int = 4
+    """minibatches per pass"""
+    num_updates: int = 1000
+    """PPO updates per robot (the per-robot budget is num_updates * num_steps * num_envs steps)"""
+    eval_interval: int = 50
+    """updates between deterministic evaluations"""
+    normalize_reward: bool = True
+    """scale rewards by a running std of the discounted return (VecNormalize)"""
+    clip_value_loss: bool = True
+    """clip the value update like the policy's"""
+    anneal_lr: bool = False
+    """linearly decay the learning rate to 0"""
+    action_mode: str = "centered"
+    """'centered': sim action = 1.1 + 0.5 clip(u, -1, 1); 'raw': EvoGym's own clip to [0.6, 1.6]"""
+    torch_threads: int = 1
+    """intra-op threads while training (1 keeps results identical across machines and fast)"""
+
+    def __post_init__(self):
+        if self.action_mode not in ACTION_MODES:
+            raise ValueError(f"ppo.action_mode must be one of {ACTION_MODES}")
+        for name in ("num_steps", "num_envs", "update_epochs", "num_minibatches",
+                     "num_updates", "eval_interval", "torch_threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ppo.{name} must be >= 1, got {getattr(self, name)}")
+        if self.batch_size % self.num_minibatches:
+            raise ValueError("ppo.num_steps * ppo.num_envs must be divisible by "
+                             "ppo.num_minibatches")
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_steps * self.num_envs
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.num_minibatches
+
+    @property
+    def total_steps(self) -> int:
+        return self.batch_size * self.num_updates
+
+
+@dataclass
+class TrainResult:
+    fitness: float
+    """best deterministic evaluation return"""
+    initial_return: float
+    """evaluation return of the initial (inherited or fresh) policy, before any update"""
+    curve: list[dict] = field(default_factory=list)
+    """one entry per evaluation: update, env_steps, eval_return, mean recent training return"""
+    env_steps: int = 0
+    """training environment steps"""
+    sim_steps: int = 0
+    """all simulator steps, evaluations included"""
+    wall_time: float = 0.0
+    """seconds"""
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(1)[0])
+
+
+class _RewardScaler:
+    """Divide rewards by the running std of each env's discounted return."""
+
+    def __init__(self, num_envs: int, gamma: float):
+        self.gamma = gamma
+        self.ret = np.zeros(num_envs)
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def __call__(self, rewards: np.ndarray, dones: np.ndarray) -> np.ndarray:
+        self.ret = self.ret * self.gamma + rewards
+        b_mean, b_var, n = self.ret.mean(), self.ret.var(), len(self.ret)
+        delta, total = b_mean - self.mean, self.count + n
+        m2 = self.var * self.count + b_var * n + delta ** 2 * self.count * n / total
+        self.mean, self.var, self.count = self.mean + delta * n / total, m2 / total, total
+        self.ret[dones] = 0.0
+        return np.clip(rewards / math.sqrt(self.var + 1e-8), -10.0, 10.0)
+
+
+def _observe(model: ActorCritic, env: RobotEnv, flat: np.ndarray) -> np.ndarray:
+    return env.graph_obs(flat) if model.obs_kind == "graph" else flat
+
+
+def _log_prob(mean, log_std, actions):
+    return (-0.5 * ((actions - mean) / log_std.exp()) ** 2 - log_std - LOG_SQRT_2PI).sum(-1)
+
+
+def evaluate(model: ActorCritic, env: RobotEnv, seed: int) -> float:
+    """Return of one full-length episode of the deterministic policy (raw task reward)."""
+    flat = env.reset(seed)
+    total = 0.0
+    with torch.no_grad():
+        while True:
+            obs = torch.from_numpy(_observe(model, env, flat)).unsqueeze(0)
+            mean, _ = model(obs)
+            flat, reward, terminated, truncated = env.step(mean[0].numpy())
+            total += reward
+            if terminated or truncated:
+                return total
+
+
+def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
+              on_eval: Callable[[dict], None] | None = None,
+              episode_steps: int | None = None) -> TrainResult:
+    """Train ``model`` in place with PPO on ``task``; the result depends only on ``seed``.
+
+    ``on_eval`` is called with each curve entry as it is measured (progress reports).
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.torch_threads)
+    try:
+        return _train(model, task, cfg, seed, on_eval, episode_steps)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(model, task, cfg, seed, on_eval, episode_steps):
+    start = time.perf_counter()
+    body = model.body
+    envs = [RobotEnv(task, body, cfg.action_mode, episode_steps) for _ in range(cfg.num_envs)]
+    eval_env = RobotEnv(task, body, cfg.action_mode, episode_steps)
+    gen = torch.Generator().manual_seed(_seed(seed, 1))
+    np_rng = np.random.default_rng(_seed(seed, 2))
+    eval_seed = _seed(seed, 3)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+    scaler = _RewardScaler(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
+    episodes = [0] * cfg.num_envs
+    flats = [env.reset(_seed(seed, 4, k, 0)) for k, env in enumerate(envs)]
+    obs_now = np.stack([_observe(model, e, f) for e, f in zip(envs, flats)])
+    ep_return = np.zeros(cfg.num_envs)
+    recent: list[float] = []
+    result = TrainResult(fitness=-math.inf, initial_return=math.nan)
+    sim_steps = 0
+
+    def run_eval(update: int):
+        nonlocal sim_steps
+        model.eval()
+        ret = evaluate(model, eval_env, eval_seed)
+        model.train()
+        sim_steps += eval_env._t
+        if update == 0:
+            result.initial_return = ret
+        result.fitness = max(result.fitness, ret)
+        entry = {"update": update, "env_steps": update * cfg.batch_size, "eval_return": ret,
+                 "train_return": float(np.mean(recent[-10:])) if recent else None}
+        result.curve.append(entry)
+        if on_eval is not None:
+            on_eval(entry)
+
+    n, b = cfg.num_steps, cfg.num_envs
+    obs_buf = torch.zeros((n, b) + obs_now.shape[1:])
+    act_buf = torch.zeros((n, b, model.num_actuators))
+    logp_buf, rew_buf, done_buf, val_buf = (torch.zeros((n, b)) for _ in range(4))
+    next_done = torch.zeros(b)
+    run_eval(0)
+    for update in range(1, cfg.num_updates + 1):
+        if cfg.anneal_lr:
+            optimizer.param_groups[0]["lr"] = cfg.learning_rate * (1 - (update - 1) / cfg.num_updates)
+        for t in range(n):
+            obs_t = torch.from_numpy(obs_now)
+            model.update_normalizer(obs_t)
+            with torch.no_grad():
+                mean, value = model(obs_t)
+                std = model.log_std.exp()
+                action = mean + std * torch.randn(mean.shape, generator=gen)
+                logp = _log_prob(mean, model.log_std, action)
+            obs_buf[t], act_buf[t], logp_buf[t], val_buf[t] = obs_t, action, logp, value
+            done_buf[t] = next_done
+            rewards, dones, bootstrap = np.zeros(b), np.zeros(b, dtype=bool), []
+            nxt = []
+            for k, env in enumerate(envs):
+                flat, r, terminated, truncated = env.step(action[k].numpy())
+                rewards[k] = r
+                ep_return[k] += r
+                if terminated or truncated:
+                    if truncated:
+                        bootstrap.append((k, _observe(model, env, flat)))
+                    recent.append(float(ep_return[k]))
+                    ep_return[k] = 0.0
+                    episodes[k] += 1
+                    flat = env.reset(_seed(seed, 4, k, episodes[k]))
+                    dones[k] = True
+                nxt.append(_observe(model, env, flat))
+            sim_steps += b
+            obs_now = np.stack(nxt)
+            if scaler is not None:
+                rewards = scaler(rewards, dones)
+            if bootstrap:
+                with torch.no_grad():
+                    _, v_end = model(torch.from_numpy(np.stack([o for _, o in bootstrap])))
+                for (k, _), v in zip(bootstrap, v_end.tolist()):
+                    rewards[k] += cfg.gamma * v
+            rew_buf[t] = torch.from_numpy(rewards).float()
+            next_done = torch.from_numpy(dones).float()
+        _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf, rew_buf, done_buf,
+                val_buf, torch.from_numpy(obs_now), next_done)
+        if update % cfg.eval_interval == 0 or update == cfg.num_updates:
+            run_eval(update)
+    for env in envs + [eval_env]:
+        env.close()
+    result.env_steps = cfg.num_updates * cfg.batch_size
+    result.sim_steps = sim_steps
+    result.wall_time = time.perf_counter() - start
+    return result
+
+
+def _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf, rew_buf, done_buf,
+            val_buf, next_obs, next_done):
+    n = cfg.num_steps
+    with torch.no_grad():
+        _, next_value = model(next_obs)
+        adv = torch.zeros_like(rew_buf)
+        last = torch.zeros(cfg.num_envs)
+        for t in reversed(range(n)):
+            if t == n - 1:
+                not_done, nv = 1.0 - next_done, next_value
+            else:
+                not_done, nv = 1.0 - done_buf[t + 1], val_buf[t + 1]
+            delta = rew_buf[t] + cfg.gamma * nv * not_done - val_buf[t]
+            last = delta + cfg.gamma * cfg.gae_lambda * not_done * last
+            adv[t] = last
+        returns = adv + val_buf
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+    b_obs, b_act, b_logp = flat(obs_buf), flat(act_buf), flat(logp_buf)
+    b_adv, b_ret, b_val = flat(adv), flat(returns), flat(val_buf)
+    for _ in range(cfg.update_epochs):
+        order = torch.from_numpy(np_rng.permutation(cfg.batch_size))
+        for mb in order.split(cfg.minibatch_size):
+            mean, value = model(b_obs[mb])
+            logp = _log_prob(mean, model.log_std, b_act[mb])
+            ratio = (logp - b_logp[mb]).exp()
+            a = b_adv[mb]
+            a = (a - a.mean()) / (a.std() + 1e-8)
+            pg_loss = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef) * a).mean()
+            if cfg.clip_value_loss:
+                v_clip = b_val[mb] + (value - b_val[mb]).clamp(-cfg.clip_coef, cfg.clip_coef)
+                v_loss = 0.5 * torch.max((value - b_ret[mb]) ** 2, (v_clip - b_ret[mb]) ** 2).mean()
+            else:
+                v_loss = 0.5 * ((value - b_ret[mb]) ** 2).mean()
+            entropy = (model.log_std + 0.5 + LOG_SQRT_2PI).sum()
+            loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
+            optimizer.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+            optimizer.step()
