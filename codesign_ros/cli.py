@@ -1,0 +1,46 @@
+"""Command line: ``python -m codesign_ros run --task T --method M --config C --out DIR``."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .config import ConfigError, load_config
+
+
+def _run(args) -> int:
+    config = load_config(args.config, task=args.task, method=args.method, seed=args.seed)
+    print(f"co-design: {config.task} / {config.method}, seed {config.seed}, "
+          f"{config.budget} robots, population {config.population_size}, "
+          f"{config.ppo.num_updates} PPO updates per robot -> {args.out}", flush=True)
+    from .evolution import run_codesign
+    summary = run_codesign(config, args.out, progress=lambda m: print(m, flush=True))
+    print(json.dumps({k: summary[k] for k in ("task", "method", "seed", "generations",
+                                              "robots_trained", "best_fitness")}))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m codesign_ros",
+                                     description="Co-design of soft voxel robots in EvoGym.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run (or resume) a single-process co-design")
+    run.add_argument("--task", help="EvoGym task id (overrides the config)")
+    run.add_argument("--method", help="gat-local | gat-global | mlp-transfer | mlp")
+    run.add_argument("--config", help="YAML run configuration (config/*.yaml)")
+    run.add_argument("--seed", type=int, help="run seed (overrides the config)")
+    run.add_argument("--out", required=True, help="output folder; an existing run resumes")
+    run.set_defaults(func=_run)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130

@@ -1,0 +1,12 @@
+# Seconds per run: the whole pipeline (GA, inheritance, PPO, checkpoints) on tiny budgets.
+# For tests only; nothing learns at this size.
+body_shape: [4, 4]
+population_size: 3
+robots: 5
+ppo:
+  num_steps: 16
+  num_envs: 2
+  num_minibatches: 2
+  update_epochs: 2
+  num_updates: 2
+  eval_interval: 1
