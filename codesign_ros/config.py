@@ -59,8 +59,7 @@ class RunConfig:
             check_task(self.task)
         except ValueError as exc:
             raise ConfigError(str(exc)) from exc
-        rows, cols = self.body_shape
-        if rows < 1 or cols < 1:
+        if len(self.body_shape) != 2 or min(self.body_shape) < 1:
             raise ConfigError(f"body_shape must be two positive integers, got {self.body_shape}")
         if self.population_size < 2:
             raise ConfigError("population_size must be at least 2")

@@ -112,7 +112,8 @@ class RobotEnv:
     full length (its registered ``max_episode_steps``) unless ``max_steps`` is given.
     """
 
-    LOCAL_FEATURES = 8  # rel. position (2), velocity (2), material mix of rigid/soft/h/v (4)
+    # rel. position (2), its displacement from the rest pose (2), velocity (2), material mix (4)
+    LOCAL_FEATURES = 10
 
     def __init__(self, task: str, body, action_mode: str = "centered",
                  max_steps: int | None = None):
@@ -138,6 +139,8 @@ class RobotEnv:
                                f"BuildGraph {self.graph.num_nodes}")
         self.num_actuators = self.graph.num_actuators
         self._materials = self.graph.node_materials[:, 1:].astype(np.float32)
+        rest = self.graph.rest_positions()
+        self._rest_rel = (rest - rest.mean(axis=0)).astype(np.float32)
 
     @property
     def obs_dim(self) -> int:
@@ -176,15 +179,17 @@ class RobotEnv:
     def graph_obs(self, obs: np.ndarray) -> np.ndarray:
         """Node features [N, F] of the current state, built from the flat obs ``obs``.
 
-        Columns: position relative to the centre of mass (x, y), velocity (vx, vy), fraction of
-        rigid/soft/h-act/v-act voxels among those using the node, then the task's own features
-        (the same on every node).
+        Columns: position relative to the centre of mass (x, y); the same minus its value in the
+        rest pose, i.e. the body's deformation (dx, dy); velocity (vx, vy); fraction of
+        rigid/soft/h-act/v-act voxels among those using the node; then the task's own features
+        (the same on every node). Channels 0-1 also give the edge features.
         """
         lay, n = self.layout, self.layout.num_points
         rel = np.stack([obs[lay.pre:lay.pre + n], obs[lay.pre + n:lay.pre + 2 * n]], axis=1)
         vel = self.point_velocities().astype(np.float32)
         task = np.broadcast_to(obs[lay.task_columns()], (n, lay.task_dim))
-        return np.concatenate([rel, vel, self._materials, task], axis=1).astype(np.float32)
+        return np.concatenate([rel, rel - self._rest_rel, vel, self._materials, task],
+                              axis=1).astype(np.float32)
 
     def close(self):
         with contextlib.suppress(Exception):

@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch.nn.functional as F
 import torch
 from torch import Tensor, nn
 from torch_geometric.nn import GATConv
@@ -177,7 +178,7 @@ class GATActorCritic(ActorCritic):
 
     def _embed(self, conv: GATConv, x: Tensor, edge_attr: Tensor) -> Tensor:
         gat = dense_gat if self.config.fast_gat else reference_gat
-        return torch.tanh(gat(conv, self.graph, x, edge_attr)).mean(dim=1)
+        return F.elu(gat(conv, self.graph, x, edge_attr)).mean(dim=1)
 
     def forward(self, obs):
         x, e = self._inputs(obs)

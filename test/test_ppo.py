@@ -1,0 +1,62 @@
+import numpy as np
+import pytest
+import torch
+
+from codesign_ros.policies import make_actor_critic
+from codesign_ros.ppo import PPOConfig, train_ppo
+
+# A walker body (two legs of horizontal actuators) on Walker-v0: measured to leave the
+# untrained policy's return (about 0.01: it stands still) within 20-40 PPO updates.
+WALKER = np.array([[3, 3, 3, 3, 3],
+                   [3, 3, 3, 3, 3],
+                   [3, 3, 0, 3, 3],
+                   [3, 3, 0, 3, 3],
+                   [3, 3, 0, 3, 3]])
+
+TINY = PPOConfig(num_steps=16, num_envs=2, num_minibatches=2, update_epochs=1, num_updates=2,
+                 eval_interval=1)
+
+
+def test_the_same_seed_gives_the_same_training():
+    results = []
+    for _ in range(2):
+        model = make_actor_critic("gat-local", WALKER, "Thrower-v0", seed=5)
+        res = train_ppo(model, "Thrower-v0", TINY, seed=9)
+        results.append((res, torch.cat([p.detach().flatten() for p in model.parameters()])))
+    (a, wa), (b, wb) = results
+    assert a.curve == b.curve and a.fitness == b.fitness
+    assert torch.equal(wa, wb)
+    model = make_actor_critic("gat-local", WALKER, "Thrower-v0", seed=5)
+    other = train_ppo(model, "Thrower-v0", TINY, seed=10)
+    assert [c["eval_return"] for c in other.curve] != [c["eval_return"] for c in a.curve]
+
+
+def test_fitness_is_the_best_evaluation_and_counts_every_sim_step():
+    model = make_actor_critic("mlp", WALKER, "Thrower-v0", seed=0)
+    res = train_ppo(model, "Thrower-v0", TINY, seed=0)
+    assert res.fitness == max(c["eval_return"] for c in res.curve)
+    assert res.initial_return == res.curve[0]["eval_return"]
+    assert [c["update"] for c in res.curve] == [0, 1, 2]
+    assert res.env_steps == 2 * 16 * 2
+    assert res.sim_steps == res.env_steps + 3 * 300  # three full Thrower-v0 episodes
+
+
+@pytest.mark.parametrize("kw, why", [
+    ({"num_minibatches": 3}, "divisible"),
+    ({"num_envs": 0}, "num_envs must be >= 1"),
+    ({"action_mode": "tanh"}, "action_mode"),
+])
+def test_bad_ppo_settings_are_rejected(kw, why):
+    with pytest.raises(ValueError, match=why):
+        PPOConfig(**kw)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method, updates", [("mlp", 40), ("gat-local", 60)])
+def test_ppo_learns_to_walk(method, updates):
+    model = make_actor_critic(method, WALKER, "Walker-v0", seed=0)
+    cfg = PPOConfig(num_updates=updates, eval_interval=updates)
+    res = train_ppo(model, "Walker-v0", cfg, seed=1)
+    untrained = res.initial_return
+    assert abs(untrained) < 0.1
+    assert res.curve[-1]["eval_return"] > untrained + 1.0, res.curve
