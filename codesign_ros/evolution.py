@@ -132,6 +132,7 @@ class CoDesign:
         self.seen: set[str] = set()
         self.reports: list[dict] = []
         self.finished = False
+        self.resumed = False
 
     # ---- creation and persistence -----------------------------------------------------------
     @classmethod
@@ -141,6 +142,7 @@ class CoDesign:
         ckpt = out / "checkpoint.json"
         if ckpt.exists():
             state = cls._from_checkpoint(ckpt)
+            state.resumed = True
             if state.config.to_dict() != config.to_dict():
                 raise ConfigError(
                     f"{out} holds a run with another configuration; use a new --out folder "
@@ -364,8 +366,9 @@ def run_codesign(config: RunConfig, out_dir, progress: Callable[[str], None] | N
     say = progress or (lambda msg: None)
     run = CoDesign.open(config, out_dir)
     recovered = run.recover_saved()
-    if recovered:
-        say(f"resumed: {recovered} robot(s) of generation {run.generation} already trained")
+    if run.resumed:
+        say(f"resumed {out_dir} at generation {run.generation}: {run.robots_trained} robots "
+            f"trained ({recovered} of them in the interrupted generation)")
     started = time.perf_counter()
     while not run.finished:
         for robot in run.newborns():

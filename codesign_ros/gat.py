@@ -1,20 +1,26 @@
-"""A batched dense form of PyG's GATConv for a fixed graph, and the reference call of GATConv.
+"""A batched dense form of PyG's GATConv for one fixed body graph, and the reference call.
 
-A robot's graph never changes during its training, so a batch of B observations of one robot is
-B copies of one graph with different node and edge features. GATConv (v1, with edge features)
-computes, per head h, for target node i and its in-neighbours j (plus a self-loop):
+A robot's graph never changes during its training, so a batch of B observations is B copies of
+one graph with different node features. GATConv (v1, with edge features) computes, per head h,
+for a target node i, its in-neighbours j and a self-loop:
 
-    x'_i        = W x_i                                            W: [H*C, F]
-    l_ij        = LeakyReLU_0.2( a_src . x'_j + a_dst . x'_i + a_edge . (W_e e_ji) )
-    alpha_ij    = softmax_j(l_ij)
-    out_i       = sum_j alpha_ij x'_j   (+ bias; heads concatenated)
+    x'_i     = W x_i                                              W: [H*C, F]
+    l_ij     = LeakyReLU_0.2( a_src . x'_j + a_dst . x'_i + a_edge . (W_e e_ji) )
+    alpha_ij = softmax_j(l_ij)
+    out_i    = sum_j alpha_ij x'_j  (+ bias; heads concatenated or averaged)
 
-with the self-loop's edge feature the mean of node i's incoming edge features (PyG's
-``fill_value='mean'``). The edge term is linear in e: a_edge . (W_e e) = (W_e^T a_edge) . e, so
-it costs a [E, 2] x [2, H] product, and the self-loop's term is the mean of the incoming edges'
-terms. ``dense_gat`` evaluates exactly this on [B, H, N, N] logits masked to the graph's edges;
-``reference_gat`` calls GATConv itself on the same batch as one disjoint graph. The tests hold
-the two equal.
+where the self-loop's edge feature is the mean of node i's incoming edge features (PyG's
+``fill_value='mean'``). Our edge features are scaled position offsets, e_ji = s (p_j - p_i), so
+with q = p (W_e^T a_edge) [B, N, H] the edge term is s (q_j - q_i), and the self-loop's term is
+s (mean_{j in N(i)} q_j - q_i). Writing u = a_src.x' + s q and w = a_dst.x' - s q,
+
+    l_ij = LeakyReLU(u_j + w_i)                     on every edge j -> i
+    l_ii = LeakyReLU(u_i + w_i + s (mean_in q - q)_i)
+
+so the logits are one broadcast sum [B, H, N, N] plus a diagonal, masked to the graph's edges
+(-inf elsewhere): no gathers or scatters. a_src.x' = x (W^T a_src) is folded into one [F, H]
+matrix. ``reference_gat`` calls GATConv on the same batch as one disjoint graph; tests hold the
+two equal in value and gradient.
 """
 from __future__ import annotations
 
@@ -25,7 +31,7 @@ from torch_geometric.nn import GATConv
 
 
 class FixedGraph(torch.nn.Module):
-    """Index buffers of one graph: edges plus self-loops, as flat [N*N] positions (dst, src)."""
+    """Buffers of one graph: its edges, the additive attention mask and in-edge averaging."""
 
     def __init__(self, edge_index: Tensor, num_nodes: int):
         super().__init__()
@@ -36,54 +42,82 @@ class FixedGraph(torch.nn.Module):
         n = int(num_nodes)
         self.num_nodes = n
         self.register_buffer("edge_index", edge_index, persistent=False)
-        loops = torch.arange(n)
-        flat = torch.cat([dst * n + src, loops * n + loops])
-        self.register_buffer("flat_index", flat, persistent=False)
-        # [N, E]: row i averages the features of the edges that end at i (self-loop fill 'mean')
-        indeg = torch.zeros(n).index_add_(0, dst, torch.ones(len(dst)))
-        mean_in = torch.zeros(n, len(dst))
-        mean_in[dst, torch.arange(len(dst))] = 1.0
-        mean_in = mean_in / indeg.clamp(min=1).unsqueeze(1)
-        self.register_buffer("mean_in", mean_in, persistent=False)
+        mask = torch.full((n, n), float("-inf"))
+        mask[dst, src] = 0.0
+        mask.fill_diagonal_(0.0)
+        self.register_buffer("mask", mask, persistent=False)           # [N(dst), N(src)]
+        adj = torch.zeros(n, n)
+        adj[dst, src] = 1.0
+        self.register_buffer("mean_in", adj / adj.sum(1, keepdim=True).clamp(min=1),
+                             persistent=False)                          # row i averages N(i)
 
 
-def dense_gat(conv: GATConv, graph: FixedGraph, x: Tensor, edge_attr: Tensor,
-              return_attention: bool = False):
-    """GATConv on B copies of one graph. x [B, N, F], edge_attr [B, E, D] -> [B, N, H*C or C].
-
-    With ``return_attention`` also returns alpha [B, H, E + N] (edges, then self-loops).
-    """
-    b, n, _ = x.shape
-    heads, ch = conv.heads, conv.out_channels
-    h = conv.lin(x).view(b, n, heads, ch)
-    a_src = (h * conv.att_src).sum(-1)                          # [B, N, H]
-    a_dst = (h * conv.att_dst).sum(-1)
-    w_e = conv.lin_edge.weight.view(heads, ch, -1)              # [H, C, D]
-    c_edge = (w_e * conv.att_edge.view(heads, ch, 1)).sum(1)    # [H, D]
-    e_term = edge_attr @ c_edge.t()                             # [B, E, H]
-    loop_term = graph.mean_in @ e_term                          # [B, N, H]
+def edge_features(graph: FixedGraph, pos: Tensor, scale: float) -> Tensor:
+    """e_ji = scale (p_j - p_i) for every edge j -> i: pos [B, N, 2] -> [B, E, 2]."""
     src, dst = graph.edge_index
-    logits = torch.cat([a_src[:, src] + a_dst[:, dst] + e_term,
-                        a_src + a_dst + loop_term], dim=1)      # [B, E+N, H]
-    logits = F.leaky_relu(logits, conv.negative_slope).transpose(1, 2)  # [B, H, E+N]
-    dense = logits.new_full((b, heads, n * n), float("-inf"))
-    dense = dense.scatter(2, graph.flat_index.expand(b, heads, -1), logits)
-    alpha = torch.softmax(dense.view(b, heads, n, n), dim=-1)   # [B, H, N(dst), N(src)]
-    out = alpha @ h.transpose(1, 2)                             # [B, H, N, C]
-    out = out.transpose(1, 2)
-    out = out.reshape(b, n, heads * ch) if conv.concat else out.mean(dim=2)
-    if conv.bias is not None:
-        out = out + conv.bias
-    if return_attention:
-        return out, alpha.view(b, heads, n * n).gather(2, graph.flat_index.expand(b, heads, -1))
-    return out
+    return (pos[:, src] - pos[:, dst]) * scale
 
 
-def reference_gat(conv: GATConv, graph: FixedGraph, x: Tensor, edge_attr: Tensor) -> Tensor:
-    """The same computation through GATConv: the batch as one disjoint graph of B*N nodes."""
+def dense_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor, scale: float,
+              return_attention: bool = False):
+    """GATConv on B copies of one graph with edge features scale * (p_j - p_i).
+
+    x [B, N, F], pos [B, N, 2] -> [B, N, H*C] (concat) or [B, N, C]. With ``return_attention``
+    also the attention alpha [B, H, N(dst), N(src)] (zero off the graph).
+    """
+    return _dense(conv.lin.weight, conv.att_src, conv.att_dst, conv.lin_edge.weight,
+                  conv.att_edge, conv.heads, conv.out_channels, conv.concat, conv.bias,
+                  conv.negative_slope, graph, x, pos, scale, return_attention)
+
+
+def dense_gat_pair(first: GATConv, second: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor,
+                   scale: float) -> tuple[Tensor, Tensor]:
+    """Two GATConv layers of the same shape on the same inputs (the actor's and the critic's),
+    computed as one layer with both sets of heads: heads are independent, so this is exact and
+    halves the number of tensor operations. Returns what dense_gat returns for each."""
+    if not (first.concat and second.concat and first.heads == second.heads
+            and first.out_channels == second.out_channels):
+        raise ValueError("dense_gat_pair needs two concatenating GATConv of the same shape")
+    h, c = first.heads, first.out_channels
+    out = _dense(torch.cat([first.lin.weight, second.lin.weight]),
+                 torch.cat([first.att_src, second.att_src], 1),
+                 torch.cat([first.att_dst, second.att_dst], 1),
+                 torch.cat([first.lin_edge.weight, second.lin_edge.weight]),
+                 torch.cat([first.att_edge, second.att_edge], 1),
+                 2 * h, c, True, torch.cat([first.bias, second.bias]),
+                 first.negative_slope, graph, x, pos, scale, False)
+    return out[..., : h * c], out[..., h * c:]
+
+
+def _dense(w, att_src, att_dst, w_edge, att_edge, heads, ch, concat, bias, slope,
+           graph, x, pos, scale, return_attention):
+    b, n, _ = x.shape                                                   # w: [H*C, F]
+    att = torch.cat([att_src, att_dst], 0).view(2, heads, ch, 1)
+    w_att = (w.view(1, heads, ch, -1) * att).sum(2)                     # [2, H, F]
+    c_edge = (w_edge.view(heads, ch, -1) * att_edge.view(heads, ch, 1)).sum(1)   # [H, 2]
+    h = (x @ w.t()).view(b, n, heads, ch).transpose(1, 2)               # [B, H, N, C]
+    a_src = x @ w_att[0].t()                                            # [B, N, H]
+    a_dst = x @ w_att[1].t()
+    q = (pos @ c_edge.t()) * scale                                      # [B, N, H]
+    u = (a_src + q).transpose(1, 2)                                     # [B, H, N]
+    v = (a_dst - q).transpose(1, 2)
+    loop = (graph.mean_in @ q - q).transpose(1, 2)                      # [B, H, N]
+    logits = u.unsqueeze(2) + v.unsqueeze(3) + torch.diag_embed(loop)   # [B, H, dst, src]
+    logits = F.leaky_relu(logits, slope) + graph.mask
+    alpha = torch.softmax(logits, dim=-1)
+    out = (alpha @ h).transpose(1, 2)                                   # [B, N, H, C]
+    out = out.reshape(b, n, heads * ch) if concat else out.mean(dim=2)
+    if bias is not None:
+        out = out + bias
+    return (out, alpha) if return_attention else out
+
+
+def reference_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor,
+                  scale: float) -> Tensor:
+    """The same through PyG's GATConv: the batch as one disjoint graph of B*N nodes."""
     b, n, f = x.shape
     e = graph.edge_index.shape[1]
     offsets = (torch.arange(b) * n).repeat_interleave(e)
     big_index = graph.edge_index.repeat(1, b) + offsets
-    out = conv(x.reshape(b * n, f), big_index, edge_attr.reshape(b * e, -1))
-    return out.view(b, n, -1)
+    edge_attr = edge_features(graph, pos, scale).reshape(b * e, -1)
+    return conv(x.reshape(b * n, f), big_index, edge_attr).view(b, n, -1)

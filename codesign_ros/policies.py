@@ -27,7 +27,7 @@ from torch import Tensor, nn
 from torch_geometric.nn import GATConv
 
 from .envs import EDGE_SCALE, describe
-from .gat import FixedGraph, dense_gat, reference_gat
+from .gat import FixedGraph, dense_gat, dense_gat_pair, reference_gat
 from .graph import build_graph
 from .morphology import check_body
 
@@ -120,6 +120,14 @@ class ActorCritic(nn.Module):
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Raw observations -> (action mean [B, A], value [B])."""
+        return self.actor(obs), self.critic(obs)
+
+    def actor(self, obs: Tensor) -> Tensor:
+        """Raw observations -> action mean [B, A]."""
+        raise NotImplementedError
+
+    def critic(self, obs: Tensor) -> Tensor:
+        """Raw observations -> value [B]."""
         raise NotImplementedError
 
     def update_normalizer(self, obs: Tensor) -> None:
@@ -138,6 +146,12 @@ class MLPActorCritic(ActorCritic):
         self.actor_out = _head(config.hidden[-1], num_actuators, 0.01)
         self.critic_body = _mlp(obs_dim, config.hidden)
         self.critic_out = _head(config.hidden[-1], 1, 1.0)
+
+    def actor(self, obs):
+        return self.actor_out(self.actor_body(self.obs_norm(obs)))
+
+    def critic(self, obs):
+        return self.critic_out(self.critic_body(self.obs_norm(obs))).squeeze(-1)
 
     def forward(self, obs):
         z = self.obs_norm(obs)
@@ -168,30 +182,44 @@ class GATActorCritic(ActorCritic):
         self.critic_out = _head(config.hidden[-1], 1, 1.0)
 
     def _inputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        src, dst = self.graph.edge_index
-        rel = obs[..., 0:2]
-        edge_attr = (rel[:, src] - rel[:, dst]) * EDGE_SCALE
+        """Normalised node features [B, N, F] and the positions [B, N, 2] the edges use."""
         x = self.obs_norm(obs)
         if self.global_mode:
             x = x.mean(dim=1, keepdim=True).expand_as(x)
-        return x, edge_attr
+        return x, obs[..., 0:2]
 
-    def _embed(self, conv: GATConv, x: Tensor, edge_attr: Tensor) -> Tensor:
+    def _embed(self, conv: GATConv, x: Tensor, pos: Tensor) -> Tensor:
         gat = dense_gat if self.config.fast_gat else reference_gat
-        return F.elu(gat(conv, self.graph, x, edge_attr)).mean(dim=1)
+        return F.elu(gat(conv, self.graph, x, pos, EDGE_SCALE)).mean(dim=1)
+
+    def actor(self, obs):
+        x, e = self._inputs(obs)
+        return self.actor_out(self.actor_body(self._embed(self.actor_gat, x, e)))
+
+    def critic(self, obs):
+        x, e = self._inputs(obs)
+        return self.critic_out(self.critic_body(self._embed(self.critic_gat, x, e))).squeeze(-1)
 
     def forward(self, obs):
-        x, e = self._inputs(obs)
-        mean = self.actor_out(self.actor_body(self._embed(self.actor_gat, x, e)))
-        value = self.critic_out(self.critic_body(self._embed(self.critic_gat, x, e)))
+        x, pos = self._inputs(obs)
+        if self.config.fast_gat:
+            ha, hc = dense_gat_pair(self.actor_gat, self.critic_gat, self.graph, x, pos,
+                                    EDGE_SCALE)
+            ea, ec = F.elu(ha).mean(dim=1), F.elu(hc).mean(dim=1)
+        else:
+            ea, ec = self._embed(self.actor_gat, x, pos), self._embed(self.critic_gat, x, pos)
+        mean = self.actor_out(self.actor_body(ea))
+        value = self.critic_out(self.critic_body(ec))
         return mean, value.squeeze(-1)
 
     @torch.no_grad()
     def attention(self, obs: Tensor) -> Tensor:
-        """Actor attention on each body edge, mean over heads: [B, E] (self-loops left out)."""
-        x, e = self._inputs(obs)
-        _, alpha = dense_gat(self.actor_gat, self.graph, x, e, return_attention=True)
-        return alpha[:, :, : self.graph_info.num_edges].mean(dim=1)
+        """Actor attention on each body edge j -> i, mean over heads: [B, E]."""
+        x, pos = self._inputs(obs)
+        _, alpha = dense_gat(self.actor_gat, self.graph, x, pos, EDGE_SCALE,
+                             return_attention=True)
+        src, dst = self.graph.edge_index
+        return alpha.mean(dim=1)[:, dst, src]
 
 
 def make_actor_critic(method: str, body, task: str, config: PolicyConfig | None = None,

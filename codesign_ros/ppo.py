@@ -146,10 +146,10 @@ def evaluate(model: ActorCritic, env: RobotEnv, seed: int) -> float:
     """Return of one full-length episode of the deterministic policy (raw task reward)."""
     flat = env.reset(seed)
     total = 0.0
-    with torch.no_grad():
+    with torch.inference_mode():
         while True:
             obs = torch.from_numpy(_observe(model, env, flat)).unsqueeze(0)
-            mean, _ = model(obs)
+            mean = model.actor(obs)
             flat, reward, terminated, truncated = env.step(mean[0].numpy())
             total += reward
             if terminated or truncated:
@@ -207,31 +207,30 @@ def _train(model, task, cfg, seed, on_eval, episode_steps):
     n, b = cfg.num_steps, cfg.num_envs
     obs_buf = torch.zeros((n, b) + obs_now.shape[1:])
     act_buf = torch.zeros((n, b, model.num_actuators))
-    logp_buf, rew_buf, done_buf, val_buf = (torch.zeros((n, b)) for _ in range(4))
+    logp_buf, rew_buf, done_buf = (torch.zeros((n, b)) for _ in range(3))
     next_done = torch.zeros(b)
     run_eval(0)
     for update in range(1, cfg.num_updates + 1):
         if cfg.anneal_lr:
             optimizer.param_groups[0]["lr"] = cfg.learning_rate * (1 - (update - 1) / cfg.num_updates)
+        # The policy and the normaliser are constant during a rollout, so only the actor runs
+        # per step; values (and truncation bootstraps) are computed for the whole rollout at once.
+        truncations: list[tuple[int, int, np.ndarray]] = []
         for t in range(n):
             obs_t = torch.from_numpy(obs_now)
-            model.update_normalizer(obs_t)
-            with torch.no_grad():
-                mean, value = model(obs_t)
-                std = model.log_std.exp()
-                action = mean + std * torch.randn(mean.shape, generator=gen)
-                logp = _log_prob(mean, model.log_std, action)
-            obs_buf[t], act_buf[t], logp_buf[t], val_buf[t] = obs_t, action, logp, value
-            done_buf[t] = next_done
-            rewards, dones, bootstrap = np.zeros(b), np.zeros(b, dtype=bool), []
-            nxt = []
+            with torch.inference_mode():
+                mean = model.actor(obs_t)
+                action = mean + model.log_std.exp() * torch.randn(mean.shape, generator=gen)
+                logp_buf[t] = _log_prob(mean, model.log_std, action)
+            obs_buf[t], act_buf[t], done_buf[t] = obs_t, action, next_done
+            rewards, dones, nxt = np.zeros(b), np.zeros(b, dtype=bool), []
             for k, env in enumerate(envs):
                 flat, r, terminated, truncated = env.step(action[k].numpy())
                 rewards[k] = r
                 ep_return[k] += r
                 if terminated or truncated:
                     if truncated:
-                        bootstrap.append((k, _observe(model, env, flat)))
+                        truncations.append((t, k, _observe(model, env, flat)))
                     recent.append(float(ep_return[k]))
                     ep_return[k] = 0.0
                     episodes[k] += 1
@@ -242,15 +241,19 @@ def _train(model, task, cfg, seed, on_eval, episode_steps):
             obs_now = np.stack(nxt)
             if scaler is not None:
                 rewards = scaler(rewards, dones)
-            if bootstrap:
-                with torch.no_grad():
-                    _, v_end = model(torch.from_numpy(np.stack([o for _, o in bootstrap])))
-                for (k, _), v in zip(bootstrap, v_end.tolist()):
-                    rewards[k] += cfg.gamma * v
             rew_buf[t] = torch.from_numpy(rewards).float()
             next_done = torch.from_numpy(dones).float()
-        _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf, rew_buf, done_buf,
-                val_buf, torch.from_numpy(obs_now), next_done)
+        next_obs = torch.from_numpy(obs_now)
+        with torch.inference_mode():
+            val_buf = model.critic(obs_buf.reshape((n * b,) + obs_buf.shape[2:])).view(n, b)
+            next_value = model.critic(next_obs)
+            if truncations:
+                v_end = model.critic(torch.from_numpy(np.stack([o for *_, o in truncations])))
+                for (t, k, _), v in zip(truncations, v_end.tolist()):
+                    rew_buf[t, k] += cfg.gamma * v
+        _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf.clone(),
+                rew_buf.clone(), done_buf, val_buf.clone(), next_value.clone(), next_done)
+        model.update_normalizer(obs_buf)  # statistics of this rollout serve the next one
         if update % cfg.eval_interval == 0 or update == cfg.num_updates:
             run_eval(update)
     for env in envs + [eval_env]:
@@ -262,10 +265,9 @@ def _train(model, task, cfg, seed, on_eval, episode_steps):
 
 
 def _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf, rew_buf, done_buf,
-            val_buf, next_obs, next_done):
+            val_buf, next_value, next_done):
     n = cfg.num_steps
     with torch.no_grad():
-        _, next_value = model(next_obs)
         adv = torch.zeros_like(rew_buf)
         last = torch.zeros(cfg.num_envs)
         for t in reversed(range(n)):

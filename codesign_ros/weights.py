@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+from safetensors import SafetensorError
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
@@ -65,7 +66,7 @@ def from_bytes(data: bytes) -> ActorCritic:
                                   config)
         tensors = st_load(data)
         model.load_state_dict(tensors, strict=True)
-    except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+    except (KeyError, TypeError, RuntimeError, ValueError, SafetensorError) as exc:
         raise WeightsError(f"weight blob does not describe a valid actor-critic: {exc}") from exc
     return model
 

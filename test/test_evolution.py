@@ -12,7 +12,7 @@ import torch
 
 from codesign_ros.config import load_config
 from codesign_ros.evolution import CoDesign, JobResult, run_codesign, survival_fraction
-from codesign_ros.morphology import body_hash, is_valid
+from codesign_ros.schemas import validate
 
 SMOKE = "config/smoke.yaml"
 
@@ -31,6 +31,8 @@ def _check_run(out, cfg):
         assert line["best_fitness"] == max(fits)
         assert line["mean_fitness"] == pytest.approx(np.mean(fits))
     assert (out / "best.safetensors").exists() and (out / "checkpoint.json").exists()
+    for line in lines:
+        validate("generation_report", line)
     return lines
 
 
