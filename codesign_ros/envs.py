@@ -125,7 +125,9 @@ class RobotEnv:
         self.graph: BodyGraph = build_graph(self.body)
         self.action_mode = action_mode
         gym = _import_evogym()
-        with contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            # gymnasium's MuJoCo "Pusher-v5" makes it call EvoGym's Pusher-v1 out of date
+            warnings.simplefilter("ignore", DeprecationWarning)
             self._env = gym.make(task, body=self.body, disable_env_checker=True)
         self._sim_env = self._env.unwrapped
         spec_steps = self._env.spec.max_episode_steps
