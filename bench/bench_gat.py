@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import time
 
-import numpy as np
 import torch
 
 from codesign_ros.envs import EDGE_SCALE

@@ -27,7 +27,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +37,8 @@ from .config import ConfigError, RunConfig, config_from_dict
 from .fsutil import atomic_write_bytes, atomic_write_json
 from .inheritance import map_weights
 from .morphology import body_from_hash, body_hash, mutate, random_body
-from .policies import make_actor_critic
-from .ppo import PPOConfig, TrainResult, _seed, train_ppo
+from .policies import PolicyConfig, make_actor_critic
+from .ppo import PPOConfig, TrainResult, derive_seed, train_ppo
 
 CHECKPOINT_VERSION = 1
 _TAG_INIT, _TAG_BREED, _TAG_TRAIN, _TAG_WEIGHTS = 11, 12, 13, 14
@@ -46,7 +46,7 @@ _TAG_INIT, _TAG_BREED, _TAG_TRAIN, _TAG_WEIGHTS = 11, 12, 13, 14
 
 def robot_seed(run_seed: int, robot_id: int) -> int:
     """The seed of robot ``robot_id``'s PPO training: a function of these two numbers alone."""
-    return _seed(run_seed, _TAG_TRAIN, robot_id)
+    return derive_seed(run_seed, _TAG_TRAIN, robot_id)
 
 
 @dataclass
@@ -100,7 +100,6 @@ def train_job(job: Job, on_eval: Callable[[dict], None] | None = None) -> JobRes
         if body_hash(model.body) != job.body:
             raise ValueError(f"job {job.job_id}: initial weights are for another body")
     else:
-        from .policies import PolicyConfig
         cfg = dict(job.policy)
         cfg["hidden"] = tuple(cfg["hidden"])
         model = make_actor_critic(job.method, body_from_hash(job.body), job.task,
@@ -197,7 +196,7 @@ class CoDesign:
         return robot
 
     def _start(self) -> None:
-        rng = np.random.default_rng(_seed(self.config.seed, _TAG_INIT))
+        rng = np.random.default_rng(derive_seed(self.config.seed, _TAG_INIT))
         n = min(self.config.population_size, self.config.budget)
         while len(self.population) < n:
             body = random_body(self.config.body_shape, rng)
@@ -220,12 +219,12 @@ class CoDesign:
             parent_model = weights.load(self.robot_dir() / f"{parent.id}.safetensors")
             child = map_weights(parent_model, body_from_hash(parent.body),
                                 body_from_hash(robot.body), cfg.task,
-                                seed=_seed(cfg.seed, _TAG_WEIGHTS, robot.id))
+                                seed=derive_seed(cfg.seed, _TAG_WEIGHTS, robot.id))
             init = weights.to_bytes(child, {"robot_id": str(robot.id), "parent": str(parent.id)})
         return Job(job_id=robot.job_id, robot_id=robot.id, task=cfg.task, method=cfg.method,
                    body=robot.body, seed=robot_seed(cfg.seed, robot.id), ppo=cfg.ppo,
                    policy=dataclasses.asdict(cfg.policy), init_weights=init,
-                   init_seed=_seed(cfg.seed, _TAG_WEIGHTS, robot.id))
+                   init_seed=derive_seed(cfg.seed, _TAG_WEIGHTS, robot.id))
 
     def saved_result(self, robot: Robot) -> dict | None:
         """The result file of a robot trained before a restart, if complete."""
@@ -332,7 +331,7 @@ class CoDesign:
         keep = max(cfg.min_survivors, math.ceil(cfg.population_size * frac))
         survivors = ranked[:min(keep, len(ranked))]
         self.generation += 1
-        rng = np.random.default_rng(_seed(cfg.seed, _TAG_BREED, self.generation))
+        rng = np.random.default_rng(derive_seed(cfg.seed, _TAG_BREED, self.generation))
         n_children = min(cfg.population_size - len(survivors),
                          cfg.budget - self.robots_trained)
         children = []
@@ -366,7 +365,9 @@ def run_codesign(config: RunConfig, out_dir, progress: Callable[[str], None] | N
     say = progress or (lambda msg: None)
     run = CoDesign.open(config, out_dir)
     recovered = run.recover_saved()
-    if run.resumed:
+    if run.finished:
+        say(f"{out_dir} holds a finished run ({run.robots_trained} robots); nothing to do")
+    elif run.resumed:
         say(f"resumed {out_dir} at generation {run.generation}: {run.robots_trained} robots "
             f"trained ({recovered} of them in the interrupted generation)")
     started = time.perf_counter()

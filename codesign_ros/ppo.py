@@ -112,7 +112,8 @@ class TrainResult:
     """seconds"""
 
 
-def _seed(*parts: int) -> int:
+def derive_seed(*parts: int) -> int:
+    """A 32-bit seed that depends on ``parts`` alone (numpy SeedSequence)."""
     return int(np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(1)[0])
 
 
@@ -176,13 +177,13 @@ def _train(model, task, cfg, seed, on_eval, episode_steps):
     body = model.body
     envs = [RobotEnv(task, body, cfg.action_mode, episode_steps) for _ in range(cfg.num_envs)]
     eval_env = RobotEnv(task, body, cfg.action_mode, episode_steps)
-    gen = torch.Generator().manual_seed(_seed(seed, 1))
-    np_rng = np.random.default_rng(_seed(seed, 2))
-    eval_seed = _seed(seed, 3)
+    gen = torch.Generator().manual_seed(derive_seed(seed, 1))
+    np_rng = np.random.default_rng(derive_seed(seed, 2))
+    eval_seed = derive_seed(seed, 3)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
     scaler = _RewardScaler(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
     episodes = [0] * cfg.num_envs
-    flats = [env.reset(_seed(seed, 4, k, 0)) for k, env in enumerate(envs)]
+    flats = [env.reset(derive_seed(seed, 4, k, 0)) for k, env in enumerate(envs)]
     obs_now = np.stack([_observe(model, e, f) for e, f in zip(envs, flats)])
     ep_return = np.zeros(cfg.num_envs)
     recent: list[float] = []
@@ -234,7 +235,7 @@ def _train(model, task, cfg, seed, on_eval, episode_steps):
                     recent.append(float(ep_return[k]))
                     ep_return[k] = 0.0
                     episodes[k] += 1
-                    flat = env.reset(_seed(seed, 4, k, episodes[k]))
+                    flat = env.reset(derive_seed(seed, 4, k, episodes[k]))
                     dones[k] = True
                 nxt.append(_observe(model, env, flat))
             sim_steps += b
