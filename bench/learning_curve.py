@@ -2,7 +2,8 @@
 
     python bench/learning_curve.py --task Walker-v0 --method mlp --updates 60 --every 10
 
-Prints one line per evaluation (update, env steps, return) and the wall time. The default body
+Prints one line per evaluation (update, env steps, deterministic return, mean return of the last
+10 stochastic training episodes) and the wall time. The default body
 is the two-legged walker the learning test uses.
 """
 from __future__ import annotations
@@ -31,8 +32,11 @@ def main(argv=None):
     model = make_actor_critic(args.method, body, args.task, seed=0)
     cfg = PPOConfig(num_updates=args.updates, eval_interval=args.every)
     res = train_ppo(model, args.task, cfg, seed=args.seed,
-                    on_eval=lambda e: print(f"update {e['update']:4d}  steps {e['env_steps']:7d}"
-                                            f"  eval return {e['eval_return']:8.3f}", flush=True))
+                    on_eval=lambda e: print(
+                        f"update {e['update']:4d}  steps {e['env_steps']:7d}  eval return "
+                        f"{e['eval_return']:8.3f}  training return (last 10 episodes) "
+                        f"{e['train_return'] if e['train_return'] is None else round(e['train_return'], 3)}",
+                        flush=True))
     print(f"{args.method} on {args.task}: fitness {res.fitness:.3f}, initial "
           f"{res.initial_return:.3f}, {res.wall_time:.0f} s, "
           f"{res.sim_steps / res.wall_time:.0f} sim steps/s")
