@@ -22,7 +22,6 @@ setup(
     maintainer_email="codesign-ros@example.org",
     description="GNN-driven co-design of soft voxel robots in EvoGym, with ROS 2 nodes.",
     license="MIT",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "codesign = codesign_ros.cli:main",

@@ -1,0 +1,50 @@
+"""The repository builds as a ROS 2 ament_python package, laid out where `ros2 run` looks."""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def install(tmp_path_factory):
+    colcon = Path(sys.executable).parent / "colcon"
+    if not colcon.exists():
+        pytest.fail("colcon is part of the project's environment (requirements.txt)")
+    ws = tmp_path_factory.mktemp("ws")
+    tracked = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True,
+                             check=True).stdout.split()
+    for rel in tracked:
+        dst = ws / "src" / "codesign_ros" / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(REPO / rel, dst)
+    env = dict(os.environ, AMENT_PREFIX_PATH=str(Path(sys.prefix)))
+    proc = subprocess.run([str(colcon), "build"], cwd=ws, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return ws / "install" / "codesign_ros"
+
+
+def test_colcon_installs_the_ament_index_marker_and_share_files(install):
+    share = install / "share"
+    assert (share / "ament_index" / "resource_index" / "packages" / "codesign_ros").is_file()
+    assert (share / "codesign_ros" / "package.xml").is_file()
+    for name in ("paper.yaml", "quick.yaml", "smoke.yaml"):
+        assert (share / "codesign_ros" / "config" / name).is_file()
+    assert (share / "codesign_ros" / "msg_schemas" / "generation_report.schema.json").is_file()
+
+
+def test_the_installed_executable_runs(install):
+    exe = install / "lib" / "codesign_ros" / "codesign"
+    assert os.access(exe, os.X_OK)
+    site = next((install / "lib").glob("python3.*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=str(site))
+    # as `ros2 run codesign_ros codesign` would start it: the script itself, by its shebang
+    proc = subprocess.run([str(exe), "run", "--help"], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "--method" in proc.stdout
