@@ -9,12 +9,13 @@ from .config import ConfigError, load_config
 
 
 def _run(args) -> int:
+    from .evolution import default_out_dir, run_codesign
     config = load_config(args.config, task=args.task, method=args.method, seed=args.seed)
+    out = args.out or default_out_dir(config)
     print(f"co-design: {config.task} / {config.method}, seed {config.seed}, "
           f"{config.budget} robots, population {config.population_size}, "
-          f"{config.ppo.num_updates} PPO updates per robot -> {args.out}", flush=True)
-    from .evolution import run_codesign
-    summary = run_codesign(config, args.out, progress=lambda m: print(m, flush=True))
+          f"{config.ppo.num_updates} PPO updates per robot -> {out}", flush=True)
+    summary = run_codesign(config, out, progress=lambda m: print(m, flush=True))
     print(json.dumps({k: summary[k] for k in ("task", "method", "seed", "generations",
                                               "robots_trained", "best_fitness")}))
     return 0
@@ -29,7 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--method", help="gat-local | gat-global | mlp-transfer | mlp")
     run.add_argument("--config", help="YAML run configuration (config/*.yaml)")
     run.add_argument("--seed", type=int, help="run seed (overrides the config)")
-    run.add_argument("--out", required=True, help="output folder; an existing run resumes")
+    run.add_argument("--out", help="output folder; an existing run resumes "
+                                    "(default runs/<task>-<method>-seed<seed>)")
     run.set_defaults(func=_run)
     return parser
 

@@ -359,9 +359,17 @@ class CoDesign:
         }
 
 
-def run_codesign(config: RunConfig, out_dir, progress: Callable[[str], None] | None = None,
+def default_out_dir(config: RunConfig) -> Path:
+    return Path("runs") / f"{config.task}-{config.method}-seed{config.seed}"
+
+
+def run_codesign(config: RunConfig, out_dir=None, progress: Callable[[str], None] | None = None,
                  trainer: Callable[[Job], JobResult] = train_job) -> dict:
-    """Run (or resume) a whole co-design in this process; returns CoDesign.summary()."""
+    """Run (or resume) a whole co-design in this process; returns CoDesign.summary().
+
+    Results go to ``out_dir`` (default runs/<task>-<method>-seed<seed>).
+    """
+    out_dir = Path(out_dir) if out_dir is not None else default_out_dir(config)
     say = progress or (lambda msg: None)
     run = CoDesign.open(config, out_dir)
     recovered = run.recover_saved()

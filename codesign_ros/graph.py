@@ -179,18 +179,25 @@ def build_graph(body) -> BodyGraph:
     )
 
 
-def node_correspondence(child: BodyGraph, parent: BodyGraph) -> np.ndarray:
+def _graph(g) -> BodyGraph:
+    return g if isinstance(g, BodyGraph) else build_graph(g)
+
+
+def node_correspondence(child, parent) -> np.ndarray:
     """For each child node, the parent node at the same lattice corner, or -1. Shape [N_child].
 
-    Both bodies share one voxel grid (same shape, same origin), so grid position identifies a
-    sensor across a mutation. Where several points share a corner, the k-th matches the k-th.
+    ``child`` and ``parent`` are bodies or their BodyGraphs. Both bodies share one voxel grid
+    (same shape, same origin), so grid position identifies a sensor across a mutation. Where
+    several points share a corner, the k-th matches the k-th.
     """
+    child, parent = _graph(child), _graph(parent)
     lookup = {key: i for i, key in enumerate(parent.node_keys)}
     return np.array([lookup.get(key, -1) for key in child.node_keys], dtype=np.int64)
 
 
-def actuator_correspondence(child: BodyGraph, parent: BodyGraph) -> np.ndarray:
+def actuator_correspondence(child, parent) -> np.ndarray:
     """For each child actuator, the parent actuator in the same voxel cell, or -1. Shape [A_child]."""
+    child, parent = _graph(child), _graph(parent)
     lookup = {tuple(cell): i for i, cell in enumerate(parent.actuator_cells.tolist())}
     return np.array([lookup.get(tuple(cell), -1) for cell in child.actuator_cells.tolist()],
                     dtype=np.int64)

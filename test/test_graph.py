@@ -77,3 +77,10 @@ def test_node_correspondence_matches_by_grid_position(rng):
             assert cell not in parent_cells or sum(
                 tuple(c) == cell for c in gc.node_cells) > sum(
                 tuple(c) == cell for c in gp.node_cells)
+
+
+def test_correspondence_accepts_bodies_as_well_as_graphs(rng):
+    parent = random_body((5, 5), rng)
+    child = mutate(parent, rng)
+    np.testing.assert_array_equal(node_correspondence(child, parent),
+                                  node_correspondence(build_graph(child), build_graph(parent)))
