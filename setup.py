@@ -25,6 +25,8 @@ setup(
     entry_points={
         "console_scripts": [
             "codesign = codesign_ros.cli:main",
+            "evolution_manager = codesign_ros.nodes.evolution_manager:main",
+            "trainer_worker = codesign_ros.nodes.trainer_worker:main",
         ],
     },
 )

@@ -220,7 +220,8 @@ class CoDesign:
             child = map_weights(parent_model, body_from_hash(parent.body),
                                 body_from_hash(robot.body), cfg.task,
                                 seed=derive_seed(cfg.seed, _TAG_WEIGHTS, robot.id))
-            init = weights.to_bytes(child, {"robot_id": str(robot.id), "parent": str(parent.id)})
+            init = weights.to_bytes(child, {"job_id": robot.job_id, "robot_id": str(robot.id),
+                                            "parent": str(parent.id)})
         return Job(job_id=robot.job_id, robot_id=robot.id, task=cfg.task, method=cfg.method,
                    body=robot.body, seed=robot_seed(cfg.seed, robot.id), ppo=cfg.ppo,
                    policy=dataclasses.asdict(cfg.policy), init_weights=init,

@@ -6,6 +6,7 @@ config) plus any caller metadata; loading never unpickles anything.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 
 from safetensors import SafetensorError
@@ -33,7 +34,15 @@ def to_bytes(model: ActorCritic, metadata: dict[str, str] | None = None) -> byte
     }
     meta.update({k: str(v) for k, v in (metadata or {}).items()})
     tensors = {k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}
+    # the data section does not depend on the header, so its checksum can go into the header
+    meta["sha256"] = data_sha256(st_save(tensors, metadata=meta))
     return st_save(tensors, metadata=meta)
+
+
+def data_sha256(blob: bytes) -> str:
+    """sha256 of a safetensors blob's data section (all after the header)."""
+    n = int.from_bytes(blob[:8], "little")
+    return hashlib.sha256(blob[8 + n:]).hexdigest()
 
 
 def read_metadata(data: bytes) -> dict[str, str]:
@@ -54,8 +63,10 @@ def read_metadata(data: bytes) -> dict[str, str]:
 
 
 def from_bytes(data: bytes) -> ActorCritic:
-    """Rebuild the actor-critic a blob of ``to_bytes`` describes."""
+    """Rebuild the actor-critic a blob of ``to_bytes`` describes (checksum verified)."""
     meta = read_metadata(data)
+    if "sha256" in meta and meta["sha256"] != data_sha256(data):
+        raise WeightsError("weight blob sha256 does not match its tensor data")
     if meta.get("format") != FORMAT:
         raise WeightsError(f"unknown weight format {meta.get('format')!r}, expected {FORMAT}")
     try:

@@ -1,0 +1,46 @@
+"""Names, QoS and the start-up/shutdown shape every node shares."""
+from __future__ import annotations
+
+import signal
+import time
+
+import rclpy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+GET_JOB = "/codesign/get_job"            # std_srvs/Trigger -> job JSON (job.schema.json)
+JOB_WEIGHTS = "/codesign/job_weights"    # std_msgs/UInt8MultiArray, inherited initial weights
+RESULTS = "/codesign/results"            # std_msgs/UInt8MultiArray, trained weights + metadata
+PROGRESS = "/codesign/progress"          # std_msgs/String, heartbeat.schema.json
+GENERATIONS = "/codesign/generations"    # std_msgs/String, generation_report.schema.json
+STATUS = "/codesign/status"              # std_msgs/String, manager status JSON
+
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+# State a late joiner needs (the latest generation, pending job weights) is kept by DDS.
+LATCHED = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+
+
+def run_node(make_node, args=None) -> int:
+    """Spin a node until it finishes or SIGINT/SIGTERM arrives; then let it close (give leases
+    back, save) while the context is still up, and shut down without a traceback."""
+    stop = []
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {s: signal.signal(s, lambda *_: stop.append(True))
+                for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    try:
+        node = make_node()
+        while not stop and not node.finished and rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
+        return node.exit_code
+    finally:
+        if node is not None:
+            node.close()
+            time.sleep(0.2)  # let DDS deliver what close() published
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)

@@ -1,0 +1,203 @@
+"""evolution_manager: owns the population and the GA; leases training jobs to trainer workers.
+
+    ros2 run codesign_ros evolution_manager --ros-args -p task:=Thrower-v0 -p method:=gat-local \
+        -p config:=/path/quick.yaml -p output_dir:=runs/ros
+
+Workers call /codesign/get_job (std_srvs/Trigger; the answer's message is a job JSON), read the
+inherited weights from /codesign/job_weights, send heartbeats on /codesign/progress and the
+trained weights on /codesign/results. Restarted on the same output_dir, the manager resumes.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor
+from std_msgs.msg import String, UInt8MultiArray
+from std_srvs.srv import Trigger
+
+from ..config import ConfigError, load_config
+from ..evolution import CoDesign, JobResult
+from ..leases import LeaseBook
+from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
+from .common import (GENERATIONS, GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS,
+                     STATUS, run_node)
+
+PARAMETERS = {
+    "task": ("Thrower-v0", "EvoGym task id"),
+    "method": ("gat-local", "gat-local | gat-global | mlp-transfer | mlp"),
+    "config": ("", "YAML run configuration (config/*.yaml); empty: the defaults"),
+    "seed": (0, "run seed"),
+    "output_dir": ("runs/ros", "run folder; an existing run there resumes"),
+    "population_size": (0, "robots per generation; 0: from the config"),
+    "robots": (0, "budget, robots trained; 0: from the config"),
+    "lease_timeout_s": (120.0, "seconds a job stays leased without a heartbeat"),
+    "max_blob_bytes": (DEFAULT_MAX_BLOB, "largest weight blob accepted"),
+    "exit_when_done": (True, "stop the node when the run has finished"),
+}
+
+
+class EvolutionManager(Node):
+    def __init__(self):
+        super().__init__("evolution_manager")
+        p = {name: self.declare_parameter(name, default, ParameterDescriptor(description=doc)).value
+             for name, (default, doc) in PARAMETERS.items()}
+        self.finished, self.exit_code = False, 0
+        self.max_blob = int(p["max_blob_bytes"])
+        self.exit_when_done = bool(p["exit_when_done"])
+        cfg = load_config(p["config"] or None, task=p["task"], method=p["method"],
+                          seed=int(p["seed"]),
+                          population_size=int(p["population_size"]) or None,
+                          robots=int(p["robots"]) or None)
+        self.run = CoDesign.open(cfg, p["output_dir"])
+        recovered = self.run.recover_saved()
+        if self.run.resumed:
+            self.get_logger().info(f"resumed {p['output_dir']}: generation {self.run.generation}, "
+                                   f"{self.run.robots_trained} robots trained ({recovered} "
+                                   "recovered from result files)")
+        self.book = LeaseBook(float(p["lease_timeout_s"]))
+        self.jobs: dict[str, tuple[str, bytes | None]] = {}   # job_id -> (job JSON, init blob)
+        self.last_lease = time.monotonic()
+        self.pub_weights = self.create_publisher(UInt8MultiArray, JOB_WEIGHTS, LATCHED)
+        self.pub_gen = self.create_publisher(String, GENERATIONS, LATCHED)
+        self.pub_status = self.create_publisher(String, STATUS, LATCHED)
+        self.create_service(Trigger, GET_JOB, self.on_get_job)
+        self.create_subscription(UInt8MultiArray, RESULTS, self.on_result, RELIABLE)
+        self.create_subscription(String, PROGRESS, self.on_progress, RELIABLE)
+        self.create_timer(1.0, self.on_timer)
+        for report in self.run.reports:
+            self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
+        self._advance()
+        self.get_logger().info(f"co-design {cfg.task} / {cfg.method}, seed {cfg.seed}: "
+                               f"{cfg.budget} robots, waiting for trainer workers")
+
+    # ---- the run -----------------------------------------------------------------------------
+    def _advance(self) -> None:
+        """Finish generations whose robots are all trained; queue the newborns."""
+        while not self.run.finished and self.run.generation_complete():
+            report = self.run.finish_generation()
+            self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
+            self.get_logger().info(f"generation {report['generation']}: best "
+                                   f"{report['best_fitness']:.3f} mean {report['mean_fitness']:.3f} "
+                                   f"({report['robots_trained']}/{self.run.config.budget} robots)")
+        for robot in self.run.newborns():
+            self.book.add(robot.job_id)
+        if self.run.finished:
+            self.get_logger().info(f"run finished: {self.run.robots_trained} robots trained")
+            self._publish_status()
+            if self.exit_when_done:
+                self.finished = True
+
+    def _job(self, job_id: str) -> tuple[str, bytes | None]:
+        if job_id not in self.jobs:
+            robot = next(r for r in self.run.newborns() if r.job_id == job_id)
+            job = self.run.make_job(robot)
+            payload = {
+                "schema": "codesign_ros/job/1", "job_id": job.job_id, "robot_id": job.robot_id,
+                "task": job.task, "method": job.method, "body": job.body, "seed": job.seed,
+                "init_seed": job.init_seed, "ppo": dataclasses.asdict(job.ppo),
+                "policy": job.policy, "lease_timeout_s": self.book.timeout,
+                "init_sha256": None,
+            }
+            if job.init_weights is not None:
+                payload["init_sha256"] = check_blob(job.init_weights, 1 << 62)["sha256"]
+            self.jobs[job_id] = (encode_json("job", payload), job.init_weights)
+        return self.jobs[job_id]
+
+    # ---- callbacks ---------------------------------------------------------------------------
+    def on_get_job(self, request, response):
+        self._expire()
+        lease = self.book.lease("?")
+        if lease is None:
+            response.success = False
+            response.message = ("run finished" if self.run.finished else
+                                "no job free: all robots of this generation are leased")
+            return response
+        text, blob = self._job(lease.job_id)
+        if blob is not None:
+            msg = UInt8MultiArray()
+            msg.data = blob
+            self.pub_weights.publish(msg)
+        self.last_lease = time.monotonic()
+        self.get_logger().info(f"leased job {lease.job_id} (attempt {lease.attempts})")
+        response.success, response.message = True, text
+        return response
+
+    def on_progress(self, msg: String) -> None:
+        try:
+            beat = decode_json("heartbeat", msg.data)
+        except WireError as exc:
+            self.get_logger().error(f"dropped a progress message: {exc}")
+            return
+        if beat["state"] == "released":
+            if self.book.release(beat["job_id"], beat["worker"]) or \
+                    self.book.release(beat["job_id"], "?"):
+                self.get_logger().info(f"{beat['worker']} gave job {beat['job_id']} back")
+            return
+        lease = self.book.leases.get(beat["job_id"])
+        if lease is not None and lease.worker == "?":
+            lease.worker = beat["worker"]
+        self.book.heartbeat(beat["job_id"], beat["worker"])
+
+    def on_result(self, msg: UInt8MultiArray) -> None:
+        try:
+            blob = bytes(msg.data)
+            meta = check_blob(blob, self.max_blob, "result_meta")
+            result = JobResult(
+                job_id=meta["job_id"], robot_id=int(meta["robot_id"]),
+                fitness=float(meta["fitness"]), initial_return=float(meta["initial_return"]),
+                curve=json.loads(meta["curve"]), env_steps=int(meta["env_steps"]),
+                sim_steps=int(meta["sim_steps"]), wall_time=float(meta["wall_time"]),
+                weights=blob)
+        except (WireError, ValueError, KeyError) as exc:
+            self.get_logger().error(f"dropped a result: {exc}")
+            return
+        verdict = self.book.complete(result.job_id)
+        if verdict != "accepted" or not self.run.record(result):
+            self.get_logger().warning(f"ignored a {verdict} result for job {result.job_id}")
+            return
+        self.get_logger().info(f"robot {result.robot_id} trained by {meta['worker']}: fitness "
+                               f"{result.fitness:.3f} ({self.run.robots_trained}/"
+                               f"{self.run.config.budget})")
+        self.jobs.pop(result.job_id, None)
+        self._advance()
+
+    def _expire(self) -> None:
+        for lease in self.book.expire():
+            self.get_logger().warning(f"lease of job {lease.job_id} expired "
+                                      f"(worker {lease.worker}); back in the queue")
+
+    def on_timer(self) -> None:
+        self._expire()
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        waiting = bool(self.book.queue) and not self.book.leases
+        status = {
+            "generation": self.run.generation, "robots_trained": self.run.robots_trained,
+            "budget": self.run.config.budget, "finished": self.run.finished,
+            "queued": list(self.book.queue), "leased": sorted(self.book.leases),
+            "waiting_for_workers": waiting,
+            "idle_s": round(time.monotonic() - self.last_lease, 1) if waiting else 0.0,
+        }
+        self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
+
+    def close(self) -> None:
+        self.run.save()
+
+
+def main(args=None):
+    def make():
+        return EvolutionManager()
+    try:
+        code = run_node(make, args)
+    except ConfigError as exc:
+        print(f"evolution_manager: {exc}", flush=True)
+        code = 2
+    raise SystemExit(code)
+
+
+if __name__ == "__main__":
+    main()

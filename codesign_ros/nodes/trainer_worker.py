@@ -1,0 +1,166 @@
+"""trainer_worker: pulls a job when idle, trains the robot with PPO, returns the weights.
+
+    ros2 run codesign_ros trainer_worker [--ros-args -p worker_name:=gpu-box-1]
+
+Any number of workers, started and stopped at any time. Training runs in a thread so the node
+keeps answering (heartbeats every second); SIGINT/SIGTERM give the current lease back.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor
+from std_msgs.msg import String, UInt8MultiArray
+from std_srvs.srv import Trigger
+
+from .. import weights
+from ..evolution import Job, train_job
+from ..ppo import PPOConfig
+from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
+from .common import GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, run_node
+
+PARAMETERS = {
+    "worker_name": ("", "name in heartbeats and logs; empty: host-pid"),
+    "poll_period_s": (0.5, "how often an idle worker asks for a job"),
+    "weights_timeout_s": (30.0, "how long to wait for a job's inherited weights"),
+    "max_blob_bytes": (DEFAULT_MAX_BLOB, "largest weight blob accepted"),
+}
+
+
+class TrainerWorker(Node):
+    def __init__(self):
+        super().__init__("trainer_worker")
+        p = {name: self.declare_parameter(name, default, ParameterDescriptor(description=doc)).value
+             for name, (default, doc) in PARAMETERS.items()}
+        self.finished, self.exit_code = False, 0
+        self.name = p["worker_name"] or f"{socket.gethostname()}-{os.getpid()}"
+        self.max_blob = int(p["max_blob_bytes"])
+        self.weights_timeout = float(p["weights_timeout_s"])
+        self.client = self.create_client(Trigger, GET_JOB)
+        self.pub_result = self.create_publisher(UInt8MultiArray, RESULTS, RELIABLE)
+        self.pub_progress = self.create_publisher(String, PROGRESS, RELIABLE)
+        self.create_subscription(UInt8MultiArray, JOB_WEIGHTS, self.on_weights, LATCHED)
+        self.blobs: dict[str, bytes] = {}
+        self.request = None                    # pending get_job future
+        self.job: dict | None = None           # job payload, waiting for weights or training
+        self.job_since = 0.0
+        self.thread: threading.Thread | None = None
+        self.progress = {"update": 0, "eval_return": None}
+        self.create_timer(float(p["poll_period_s"]), self.on_poll)
+        self.create_timer(1.0, self.on_heartbeat)
+        self.get_logger().info(f"trainer worker {self.name} ready")
+
+    def on_weights(self, msg: UInt8MultiArray) -> None:
+        blob = bytes(msg.data)
+        try:
+            meta = check_blob(blob, self.max_blob)
+        except WireError as exc:
+            self.get_logger().error(f"dropped job weights: {exc}")
+            return
+        if "job_id" in meta:
+            self.blobs[meta["job_id"]] = blob
+            while len(self.blobs) > 64:
+                self.blobs.pop(next(iter(self.blobs)))
+
+    def on_poll(self) -> None:
+        if self.thread is not None and not self.thread.is_alive():
+            self.thread = None
+        if self.job is not None and self.thread is None:
+            self._maybe_start()
+            return
+        if self.job is not None or self.request is not None or self.thread is not None:
+            return
+        if not self.client.service_is_ready():
+            return
+        self.request = self.client.call_async(Trigger.Request())
+        self.request.add_done_callback(self.on_job)
+
+    def on_job(self, future) -> None:
+        self.request = None
+        resp = future.result()
+        if resp is None or not resp.success:
+            return
+        try:
+            self.job = decode_json("job", resp.message)
+        except WireError as exc:
+            self.get_logger().error(f"dropped a job: {exc}")
+            return
+        self.job_since = time.monotonic()
+        self._maybe_start()
+
+    def _maybe_start(self) -> None:
+        job = self.job
+        blob = None
+        if job["init_sha256"] is not None:
+            blob = self.blobs.get(job["job_id"])
+            if blob is None or weights.read_metadata(blob).get("sha256") != job["init_sha256"]:
+                if time.monotonic() - self.job_since > self.weights_timeout:
+                    self.get_logger().error(f"no weights for job {job['job_id']}; giving it back")
+                    self._beat("released")
+                    self.job = None
+                return
+        try:
+            ppo = PPOConfig(**job["ppo"])
+            task = Job(job_id=job["job_id"], robot_id=job["robot_id"], task=job["task"],
+                       method=job["method"], body=job["body"], seed=job["seed"], ppo=ppo,
+                       policy=job["policy"], init_weights=blob, init_seed=job["init_seed"])
+        except (TypeError, ValueError) as exc:
+            self.get_logger().error(f"dropped job {job['job_id']}: {exc}")
+            self._beat("released")
+            self.job = None
+            return
+        self.get_logger().info(f"training robot {task.robot_id} (job {task.job_id})")
+        self.progress = {"update": 0, "eval_return": None}
+        self.thread = threading.Thread(target=self._train, args=(task,), daemon=True)
+        self.thread.start()
+
+    def _train(self, job: Job) -> None:
+        try:
+            def on_eval(entry):
+                self.progress = {"update": entry["update"], "eval_return": entry["eval_return"]}
+            res = train_job(job, on_eval=on_eval)
+            model = weights.from_bytes(res.weights)
+            blob = weights.to_bytes(model, {
+                "schema": "codesign_ros/result_meta/1", "job_id": job.job_id,
+                "robot_id": job.robot_id, "method": job.method, "fitness": repr(res.fitness),
+                "initial_return": repr(res.initial_return), "curve": json.dumps(res.curve),
+                "env_steps": res.env_steps, "sim_steps": res.sim_steps,
+                "wall_time": repr(res.wall_time), "worker": self.name})
+            msg = UInt8MultiArray()
+            msg.data = blob
+            self.pub_result.publish(msg)
+            self.get_logger().info(f"robot {job.robot_id}: fitness {res.fitness:.3f} sent")
+        except Exception as exc:  # noqa: BLE001 - a failed job must not kill the worker
+            self.get_logger().error(f"job {job.job_id} failed: {exc!r}; giving it back")
+            self._beat("released")
+        finally:
+            self.job = None
+
+    def _beat(self, state: str) -> None:
+        if self.job is None:
+            return
+        beat = {"schema": "codesign_ros/heartbeat/1", "worker": self.name,
+                "job_id": self.job["job_id"], "state": state, **self.progress}
+        self.pub_progress.publish(String(data=encode_json("heartbeat", beat)))
+
+    def on_heartbeat(self) -> None:
+        if self.job is not None:
+            self._beat("training")
+
+    def close(self) -> None:
+        if self.job is not None:
+            self._beat("released")
+            self.get_logger().info(f"gave job {self.job['job_id']} back")
+
+
+def main(args=None):
+    raise SystemExit(run_node(TrainerWorker, args))
+
+
+if __name__ == "__main__":
+    main()

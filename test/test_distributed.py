@@ -1,0 +1,204 @@
+"""The ROS 2 system for real: manager and trainer workers as separate processes on Fast DDS."""
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codesign_ros.config import load_config
+from codesign_ros.evolution import run_codesign
+
+BIN = Path(sys.executable).parent
+SMOKE = "config/smoke.yaml"
+_domains = itertools.count()
+
+
+class System:
+    """Starts nodes on a private ROS domain (localhost discovery) and stops them by PID."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                        ROS_DOMAIN_ID=str(10 + (os.getpid() * 7 + next(_domains)) % 90))
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, exe: str, *params: str) -> subprocess.Popen:
+        args = [str(BIN / exe), "--ros-args"]
+        for p in params:
+            args += ["-p", p]
+        log = open(self.tmp / f"{name}.log", "w")
+        proc = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        self.procs[name] = proc
+        return proc
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text()
+
+    def wait_log(self, name: str, text: str, timeout: float = 120) -> None:
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            if text in self.log(name):
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"{name} never logged {text!r}:\n{self.log(name)}")
+
+    def stop_all(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@pytest.fixture
+def system(tmp_path):
+    s = System(tmp_path)
+    yield s
+    s.stop_all()
+
+
+def test_two_workers_reproduce_the_single_process_run(system, tmp_path):
+    single = tmp_path / "single"
+    run_codesign(load_config(SMOKE), single)
+    out = tmp_path / "distributed"
+    manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
+                           f"output_dir:={out}")
+    system.start("w1", "trainer_worker", "worker_name:=w1")
+    system.start("w2", "trainer_worker", "worker_name:=w2")
+    assert manager.wait(timeout=300) == 0, system.log("manager")
+    assert (single / "generations.jsonl").read_text() == (out / "generations.jsonl").read_text()
+    log = system.log("manager")
+    assert "trained by w1" in log and "trained by w2" in log  # both did work
+    for name in ("w1", "w2"):
+        proc = system.procs[name]
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+        assert "Traceback" not in system.log(name)
+
+
+def test_a_killed_worker_loses_no_robot(system, tmp_path):
+    out = tmp_path / "run"
+    manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
+                           f"output_dir:={out}", "lease_timeout_s:=3.0")
+    doomed = system.start("doomed", "trainer_worker", "worker_name:=doomed")
+    system.wait_log("doomed", "training robot")
+    time.sleep(0.5)
+    doomed.send_signal(signal.SIGKILL)
+    doomed.wait()
+    system.start("rescuer", "trainer_worker", "worker_name:=rescuer")
+    assert manager.wait(timeout=300) == 0, system.log("manager")
+    log = system.log("manager")
+    assert "expired" in log
+    lines = [json.loads(x) for x in (out / "generations.jsonl").read_text().splitlines()]
+    ids = sorted({r["id"] for line in lines for r in line["robots"]})
+    cfg = load_config(SMOKE)
+    assert ids == list(range(cfg.budget))
+    trained = [int(p.stem) for p in (out / "robots").glob("*.json")]
+    assert sorted(trained) == ids  # every robot trained, and recorded exactly once
+
+
+def test_a_worker_stopped_mid_job_gives_its_lease_back(system, tmp_path):
+    out = tmp_path / "run"
+    manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
+                           f"output_dir:={out}", "lease_timeout_s:=600.0")
+    quitter = system.start("quitter", "trainer_worker", "worker_name:=quitter")
+    system.wait_log("quitter", "training robot")
+    quitter.send_signal(signal.SIGTERM)
+    assert quitter.wait(timeout=20) == 0
+    assert "Traceback" not in system.log("quitter")
+    system.wait_log("manager", "quitter gave job")
+    system.start("finisher", "trainer_worker", "worker_name:=finisher")
+    # with a 600 s lease, finishing in time proves the job was released, not expired
+    assert manager.wait(timeout=300) == 0, system.log("manager")
+
+
+def test_malformed_messages_are_dropped_and_the_run_completes(system, tmp_path):
+    import rclpy
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+    from std_msgs.msg import String, UInt8MultiArray
+
+    from codesign_ros import weights
+    from codesign_ros.morphology import random_body
+    from codesign_ros.nodes.common import PROGRESS, RELIABLE, RESULTS
+    from codesign_ros.policies import make_actor_critic
+
+    out = tmp_path / "run"
+    manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
+                           f"output_dir:={out}", "max_blob_bytes:=400000")
+    system.wait_log("manager", "waiting for trainer workers")
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=int(system.env["ROS_DOMAIN_ID"]))
+    try:
+        node = rclpy.create_node("fuzzer", context=ctx)
+        pub_res = node.create_publisher(UInt8MultiArray, RESULTS, RELIABLE)
+        pub_prog = node.create_publisher(String, PROGRESS, RELIABLE)
+        deadline = time.time() + 30
+        while (pub_res.get_subscription_count() == 0 or pub_prog.get_subscription_count() == 0):
+            assert time.time() < deadline, "manager never subscribed"
+            time.sleep(0.05)
+
+        def send_blob(data: bytes):
+            msg = UInt8MultiArray()
+            msg.data = data
+            pub_res.publish(msg)
+
+        @settings(max_examples=60, deadline=None, database=None)
+        @given(st.binary(max_size=3000), st.one_of(
+            st.text(max_size=200),
+            st.dictionaries(st.text(max_size=10), st.integers() | st.text(max_size=10)).map(
+                json.dumps),
+            st.fixed_dictionaries({"schema": st.just("codesign_ros/heartbeat/1"),
+                                   "worker": st.text(max_size=5), "job_id": st.text(max_size=5),
+                                   "state": st.text(max_size=8)}).map(json.dumps)))
+        def fuzz(blob, text):
+            send_blob(blob)
+            pub_prog.publish(String(data=text))
+
+        fuzz()
+        # crafted: real weights without result metadata; a well-formed result for a job that
+        # does not exist; the same with one data byte flipped; a blob over the size limit
+        model = make_actor_critic("mlp", random_body((4, 4), np.random.default_rng(0)),
+                                  "Thrower-v0", seed=0)
+        send_blob(weights.to_bytes(model, {}))
+        meta = {"schema": "codesign_ros/result_meta/1", "job_id": "no-such-job",
+                "robot_id": 3, "method": "mlp", "fitness": "1.0", "initial_return": "0.0",
+                "curve": "[]", "env_steps": 0, "sim_steps": 0, "wall_time": "0", "worker": "x"}
+        forged = bytearray(weights.to_bytes(model, meta))
+        send_blob(bytes(forged))
+        forged[-1] ^= 0xFF
+        send_blob(bytes(forged))
+        send_blob(bytes(500_000))
+        time.sleep(2.0)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    assert manager.poll() is None, "the manager died on bad input:\n" + system.log("manager")
+    system.start("worker", "trainer_worker")
+    assert manager.wait(timeout=300) == 0, system.log("manager")
+    log = system.log("manager")
+    for expected in ("dropped a result", "dropped a progress message", "sha256 mismatch",
+                     "exceeds the limit", "schema violation", "result_meta",
+                     "ignored a unknown result for job no-such-job"):
+        assert expected in log, expected
+    assert "Traceback" not in log
+    lines = (out / "generations.jsonl").read_text().splitlines()
+    assert json.loads(lines[-1])["robots_trained"] == load_config(SMOKE).budget
+
+
+def test_a_bad_parameter_stops_the_manager_with_a_clear_error(system, tmp_path):
+    manager = system.start("manager", "evolution_manager", "task:=Nowhere-v0",
+                           f"output_dir:={tmp_path / 'run'}")
+    assert manager.wait(timeout=60) == 2
+    log = system.log("manager")
+    assert "unknown task 'Nowhere-v0'" in log and "Traceback" not in log
