@@ -157,22 +157,28 @@ def evaluate(model: ActorCritic, env: RobotEnv, seed: int) -> float:
                 return total
 
 
+class TrainingCancelled(Exception):
+    """Raised inside train_ppo when its ``should_stop`` says so (a worker shutting down)."""
+
+
 def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
               on_eval: Callable[[dict], None] | None = None,
-              episode_steps: int | None = None) -> TrainResult:
+              episode_steps: int | None = None,
+              should_stop: Callable[[], bool] | None = None) -> TrainResult:
     """Train ``model`` in place with PPO on ``task``; the result depends only on ``seed``.
 
-    ``on_eval`` is called with each curve entry as it is measured (progress reports).
+    ``on_eval`` is called with each curve entry as it is measured (progress reports);
+    ``should_stop`` is polled every environment step and ends training with TrainingCancelled.
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.torch_threads)
     try:
-        return _train(model, task, cfg, seed, on_eval, episode_steps)
+        return _train(model, task, cfg, seed, on_eval, episode_steps, should_stop)
     finally:
         torch.set_num_threads(threads)
 
 
-def _train(model, task, cfg, seed, on_eval, episode_steps):
+def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop):
     start = time.perf_counter()
     body = model.body
     envs = [RobotEnv(task, body, cfg.action_mode, episode_steps) for _ in range(cfg.num_envs)]
@@ -218,6 +224,8 @@ def _train(model, task, cfg, seed, on_eval, episode_steps):
         # per step; values (and truncation bootstraps) are computed for the whole rollout at once.
         truncations: list[tuple[int, int, np.ndarray]] = []
         for t in range(n):
+            if should_stop is not None and should_stop():
+                raise TrainingCancelled(f"stopped at update {update}")
             obs_t = torch.from_numpy(obs_now)
             with torch.inference_mode():
                 mean = model.actor(obs_t)

@@ -115,7 +115,13 @@ class EvolutionManager(Node):
             response.message = ("run finished" if self.run.finished else
                                 "no job free: all robots of this generation are leased")
             return response
-        text, blob = self._job(lease.job_id)
+        try:
+            text, blob = self._job(lease.job_id)
+        except Exception as exc:  # noqa: BLE001 - e.g. a parent's weight file gone bad
+            self.book.release(lease.job_id, "?")
+            self.get_logger().error(f"cannot prepare job {lease.job_id}: {exc!r}")
+            response.success, response.message = False, f"job {lease.job_id} not ready: {exc}"
+            return response
         if blob is not None:
             msg = UInt8MultiArray()
             msg.data = blob
@@ -154,10 +160,17 @@ class EvolutionManager(Node):
         except (WireError, ValueError, KeyError) as exc:
             self.get_logger().error(f"dropped a result: {exc}")
             return
-        verdict = self.book.complete(result.job_id)
-        if verdict != "accepted" or not self.run.record(result):
-            self.get_logger().warning(f"ignored a {verdict} result for job {result.job_id}")
+        try:
+            stored = self.run.record(result)
+        except (OSError, ValueError) as exc:
+            # not stored: the lease stays, expires, and the robot is trained again
+            self.get_logger().error(f"cannot store the result of job {result.job_id}: {exc}")
             return
+        if not stored:
+            kind = "duplicate" if result.job_id in self.book.done else "unknown"
+            self.get_logger().warning(f"ignored a {kind} result for job {result.job_id}")
+            return
+        self.book.complete(result.job_id)
         self.get_logger().info(f"robot {result.robot_id} trained by {meta['worker']}: fitness "
                                f"{result.fitness:.3f} ({self.run.robots_trained}/"
                                f"{self.run.config.budget})")

@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 
 from .. import weights
 from ..evolution import Job, train_job
-from ..ppo import PPOConfig
+from ..ppo import PPOConfig, TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
 from .common import GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, run_node
 
@@ -50,6 +50,7 @@ class TrainerWorker(Node):
         self.job: dict | None = None           # job payload, waiting for weights or training
         self.job_since = 0.0
         self.thread: threading.Thread | None = None
+        self.stopping = threading.Event()
         self.progress = {"update": 0, "eval_return": None}
         self.create_timer(float(p["poll_period_s"]), self.on_poll)
         self.create_timer(1.0, self.on_heartbeat)
@@ -123,7 +124,7 @@ class TrainerWorker(Node):
         try:
             def on_eval(entry):
                 self.progress = {"update": entry["update"], "eval_return": entry["eval_return"]}
-            res = train_job(job, on_eval=on_eval)
+            res = train_job(job, on_eval=on_eval, should_stop=self.stopping.is_set)
             model = weights.from_bytes(res.weights)
             blob = weights.to_bytes(model, {
                 "schema": "codesign_ros/result_meta/1", "job_id": job.job_id,
@@ -135,17 +136,21 @@ class TrainerWorker(Node):
             msg.data = blob
             self.pub_result.publish(msg)
             self.get_logger().info(f"robot {job.robot_id}: fitness {res.fitness:.3f} sent")
+        except TrainingCancelled:
+            pass  # close() gives the lease back
         except Exception as exc:  # noqa: BLE001 - a failed job must not kill the worker
             self.get_logger().error(f"job {job.job_id} failed: {exc!r}; giving it back")
             self._beat("released")
         finally:
-            self.job = None
+            if not self.stopping.is_set():
+                self.job = None
 
     def _beat(self, state: str) -> None:
-        if self.job is None:
+        job = self.job  # the training thread may clear it at any moment
+        if job is None:
             return
         beat = {"schema": "codesign_ros/heartbeat/1", "worker": self.name,
-                "job_id": self.job["job_id"], "state": state, **self.progress}
+                "job_id": job["job_id"], "state": state, **self.progress}
         self.pub_progress.publish(String(data=encode_json("heartbeat", beat)))
 
     def on_heartbeat(self) -> None:
@@ -153,9 +158,15 @@ class TrainerWorker(Node):
             self._beat("training")
 
     def close(self) -> None:
-        if self.job is not None:
+        # stop the training thread before the interpreter exits: native code (the simulator,
+        # torch) must not be running in a thread while the process shuts down
+        self.stopping.set()
+        if self.thread is not None:
+            self.thread.join(timeout=30)
+        job = self.job
+        if job is not None:
             self._beat("released")
-            self.get_logger().info(f"gave job {self.job['job_id']} back")
+            self.get_logger().info(f"gave job {job['job_id']} back")
 
 
 def main(args=None):
