@@ -23,6 +23,14 @@ LATCHED = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST)
 
 
+def declare(node, parameters: dict) -> dict:
+    """Declare {name: (default, description)} on ``node``; return {name: value}."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    return {name: node.declare_parameter(name, default,
+                                         ParameterDescriptor(description=doc)).value
+            for name, (default, doc) in parameters.items()}
+
+
 def run_node(make_node, args=None) -> int:
     """Spin a node until it finishes or SIGINT/SIGTERM arrives; then let it close (give leases
     back, save) while the context is still up, and shut down without a traceback."""

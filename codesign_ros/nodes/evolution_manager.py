@@ -14,7 +14,6 @@ import json
 import time
 
 from rclpy.node import Node
-from rcl_interfaces.msg import ParameterDescriptor
 from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
@@ -23,7 +22,7 @@ from ..evolution import CoDesign, JobResult
 from ..leases import LeaseBook
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
 from .common import (GENERATIONS, GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS,
-                     STATUS, run_node)
+                     STATUS, declare, run_node)
 
 PARAMETERS = {
     "task": ("Thrower-v0", "EvoGym task id"),
@@ -42,8 +41,7 @@ PARAMETERS = {
 class EvolutionManager(Node):
     def __init__(self):
         super().__init__("evolution_manager")
-        p = {name: self.declare_parameter(name, default, ParameterDescriptor(description=doc)).value
-             for name, (default, doc) in PARAMETERS.items()}
+        p = declare(self, PARAMETERS)
         self.finished, self.exit_code = False, 0
         self.max_blob = int(p["max_blob_bytes"])
         self.exit_when_done = bool(p["exit_when_done"])
@@ -202,10 +200,8 @@ class EvolutionManager(Node):
 
 
 def main(args=None):
-    def make():
-        return EvolutionManager()
     try:
-        code = run_node(make, args)
+        code = run_node(EvolutionManager, args)
     except ConfigError as exc:
         print(f"evolution_manager: {exc}", flush=True)
         code = 2

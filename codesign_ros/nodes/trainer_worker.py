@@ -14,7 +14,6 @@ import threading
 import time
 
 from rclpy.node import Node
-from rcl_interfaces.msg import ParameterDescriptor
 from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
@@ -22,7 +21,8 @@ from .. import weights
 from ..evolution import Job, train_job
 from ..ppo import PPOConfig, TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
-from .common import GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, run_node
+from .common import (GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, declare,
+                     run_node)
 
 PARAMETERS = {
     "worker_name": ("", "name in heartbeats and logs; empty: host-pid"),
@@ -35,8 +35,7 @@ PARAMETERS = {
 class TrainerWorker(Node):
     def __init__(self):
         super().__init__("trainer_worker")
-        p = {name: self.declare_parameter(name, default, ParameterDescriptor(description=doc)).value
-             for name, (default, doc) in PARAMETERS.items()}
+        p = declare(self, PARAMETERS)
         self.finished, self.exit_code = False, 0
         self.name = p["worker_name"] or f"{socket.gethostname()}-{os.getpid()}"
         self.max_blob = int(p["max_blob_bytes"])
