@@ -202,3 +202,19 @@ def test_a_bad_parameter_stops_the_manager_with_a_clear_error(system, tmp_path):
     assert manager.wait(timeout=60) == 2
     log = system.log("manager")
     assert "unknown task 'Nowhere-v0'" in log and "Traceback" not in log
+
+
+def test_a_killed_manager_resumes_to_the_same_result(system, tmp_path):
+    single = tmp_path / "single"
+    run_codesign(load_config(SMOKE), single)
+    out = tmp_path / "run"
+    params = (f"config:={SMOKE}", f"output_dir:={out}", "lease_timeout_s:=5.0")
+    first = system.start("manager1", "evolution_manager", *params)
+    system.start("worker", "trainer_worker", "worker_name:=steady")
+    system.wait_log("manager1", "generation 0:")
+    first.send_signal(signal.SIGKILL)
+    first.wait()
+    second = system.start("manager2", "evolution_manager", *params)
+    assert second.wait(timeout=300) == 0, system.log("manager2")
+    assert "resumed" in system.log("manager2")
+    assert (single / "generations.jsonl").read_text() == (out / "generations.jsonl").read_text()

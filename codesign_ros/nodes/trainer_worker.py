@@ -46,6 +46,7 @@ class TrainerWorker(Node):
         self.create_subscription(UInt8MultiArray, JOB_WEIGHTS, self.on_weights, LATCHED)
         self.blobs: dict[str, bytes] = {}
         self.request = None                    # pending get_job future
+        self.request_since = 0.0
         self.job: dict | None = None           # job payload, waiting for weights or training
         self.job_since = 0.0
         self.thread: threading.Thread | None = None
@@ -73,14 +74,21 @@ class TrainerWorker(Node):
         if self.job is not None and self.thread is None:
             self._maybe_start()
             return
+        if self.request is not None and time.monotonic() - self.request_since > 10.0:
+            # the manager went away mid-call (killed, restarting): forget the call, ask again
+            self.client.remove_pending_request(self.request)
+            self.request = None
         if self.job is not None or self.request is not None or self.thread is not None:
             return
         if not self.client.service_is_ready():
             return
         self.request = self.client.call_async(Trigger.Request())
+        self.request_since = time.monotonic()
         self.request.add_done_callback(self.on_job)
 
     def on_job(self, future) -> None:
+        if future is not self.request:
+            return  # an abandoned call
         self.request = None
         resp = future.result()
         if resp is None or not resp.success:
