@@ -143,6 +143,7 @@ class RobotEnv:
         self._materials = self.graph.node_materials[:, 1:].astype(np.float32)
         rest = self.graph.rest_positions()
         self._rest_rel = (rest - rest.mean(axis=0)).astype(np.float32)
+        self._task_cols = self.layout.task_columns()  # fixed per env; used every step
 
     @property
     def obs_dim(self) -> int:
@@ -189,7 +190,7 @@ class RobotEnv:
         lay, n = self.layout, self.layout.num_points
         rel = np.stack([obs[lay.pre:lay.pre + n], obs[lay.pre + n:lay.pre + 2 * n]], axis=1)
         vel = self.point_velocities().astype(np.float32)
-        task = np.broadcast_to(obs[lay.task_columns()], (n, lay.task_dim))
+        task = np.broadcast_to(obs[self._task_cols], (n, lay.task_dim))
         return np.concatenate([rel, rel - self._rest_rel, vel, self._materials, task],
                               axis=1).astype(np.float32)
 
