@@ -94,8 +94,10 @@ class JobResult:
 
 
 def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
-              should_stop: Callable[[], bool] | None = None) -> JobResult:
-    """Train one robot: PPO from the job's initial weights, seeded by the job alone."""
+              should_stop: Callable[[], bool] | None = None,
+              make_envs: Callable | None = None) -> JobResult:
+    """Train one robot: PPO from the job's initial weights, seeded by the job alone
+    (``make_envs``: where it simulates, see train_ppo)."""
     if job.init_weights is not None:
         model = weights.from_bytes(job.init_weights)
         if body_hash(model.body) != job.body:
@@ -106,7 +108,8 @@ def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
         model = make_actor_critic(job.method, body_from_hash(job.body), job.task,
                                   PolicyConfig(**cfg), seed=job.init_seed)
     res: TrainResult = train_ppo(model, job.task, job.ppo, job.seed, on_eval=on_eval,
-                                 should_stop=should_stop)
+                                 should_stop=should_stop, **({} if make_envs is None else
+                                                             {"make_envs": make_envs}))
     blob = weights.to_bytes(model, {"job_id": job.job_id, "robot_id": str(job.robot_id)})
     return JobResult(job.job_id, job.robot_id, float(res.fitness), float(res.initial_return),
                      res.curve, res.env_steps, res.sim_steps, res.wall_time, blob)

@@ -23,8 +23,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from .envs import ACTION_MODES, RobotEnv
+from .envs import ACTION_MODES
 from .policies import ActorCritic
+from .simulation import EnvSpec, LocalEnvs, derive_seed
 
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -112,11 +113,6 @@ class TrainResult:
     """seconds"""
 
 
-def derive_seed(*parts: int) -> int:
-    """A 32-bit seed that depends on ``parts`` alone (numpy SeedSequence)."""
-    return int(np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(1)[0])
-
-
 class _RewardScaler:
     """Divide rewards by the running std of each env's discounted return."""
 
@@ -135,26 +131,24 @@ class _RewardScaler:
         return np.clip(rewards / math.sqrt(self.var + 1e-8), -10.0, 10.0)
 
 
-def _observe(model: ActorCritic, env: RobotEnv, flat: np.ndarray) -> np.ndarray:
-    return env.graph_obs(flat) if model.obs_kind == "graph" else flat
-
-
 def _log_prob(mean, log_std, actions):
     return (-0.5 * ((actions - mean) / log_std.exp()) ** 2 - log_std - LOG_SQRT_2PI).sum(-1)
 
 
-def evaluate(model: ActorCritic, env: RobotEnv, seed: int) -> float:
-    """Return of one full-length episode of the deterministic policy (raw task reward)."""
-    flat = env.reset(seed)
-    total = 0.0
+def evaluate(model: ActorCritic, env, seed: int) -> tuple[float, int]:
+    """(return, steps) of one full-length episode of the deterministic policy (raw task reward)
+    in ``env``, a batch of one environment without auto-reset."""
+    obs = env.reset([seed])
+    total, steps = 0.0, 0
     with torch.inference_mode():
         while True:
-            obs = torch.from_numpy(_observe(model, env, flat)).unsqueeze(0)
-            mean = model.actor(obs)
-            flat, reward, terminated, truncated = env.step(mean[0].numpy())
-            total += reward
-            if terminated or truncated:
-                return total
+            mean = model.actor(torch.from_numpy(obs))
+            step = env.step(mean.numpy())
+            total += float(step.rewards[0])
+            steps += 1
+            if step.terminated[0] or step.truncated[0]:
+                return total, steps
+            obs = step.obs
 
 
 class TrainingCancelled(Exception):
@@ -164,33 +158,44 @@ class TrainingCancelled(Exception):
 def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
               on_eval: Callable[[dict], None] | None = None,
               episode_steps: int | None = None,
-              should_stop: Callable[[], bool] | None = None) -> TrainResult:
+              should_stop: Callable[[], bool] | None = None,
+              make_envs: Callable[[EnvSpec], object] = LocalEnvs) -> TrainResult:
     """Train ``model`` in place with PPO on ``task``; the result depends only on ``seed``.
 
     ``on_eval`` is called with each curve entry as it is measured (progress reports);
-    ``should_stop`` is polled every environment step and ends training with TrainingCancelled.
+    ``should_stop`` is polled every environment step and ends training with TrainingCancelled;
+    ``make_envs`` builds the environment batches from their EnvSpec (in this process by
+    default; a remote simulator bridge gives the same result).
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.torch_threads)
     try:
-        return _train(model, task, cfg, seed, on_eval, episode_steps, should_stop)
+        return _train(model, task, cfg, seed, on_eval, episode_steps, should_stop, make_envs)
     finally:
         torch.set_num_threads(threads)
 
 
-def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop):
+def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop, make_envs):
     start = time.perf_counter()
-    body = model.body
-    envs = [RobotEnv(task, body, cfg.action_mode, episode_steps) for _ in range(cfg.num_envs)]
-    eval_env = RobotEnv(task, body, cfg.action_mode, episode_steps)
+    body = model.body.tolist()
+    kind = "graph" if model.obs_kind == "graph" else "flat"
+    envs = make_envs(EnvSpec(task, body, cfg.num_envs, kind, cfg.action_mode, episode_steps,
+                             reset_seed=seed))
+    eval_env = make_envs(EnvSpec(task, body, 1, kind, cfg.action_mode, episode_steps))
+    try:
+        return _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start)
+    finally:
+        envs.close()
+        eval_env.close()
+
+
+def _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start):
     gen = torch.Generator().manual_seed(derive_seed(seed, 1))
     np_rng = np.random.default_rng(derive_seed(seed, 2))
     eval_seed = derive_seed(seed, 3)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
     scaler = _RewardScaler(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
-    episodes = [0] * cfg.num_envs
-    flats = [env.reset(derive_seed(seed, 4, k, 0)) for k, env in enumerate(envs)]
-    obs_now = np.stack([_observe(model, e, f) for e, f in zip(envs, flats)])
+    obs_now = envs.reset()
     ep_return = np.zeros(cfg.num_envs)
     recent: list[float] = []
     result = TrainResult(fitness=-math.inf, initial_return=math.nan)
@@ -199,9 +204,9 @@ def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop):
     def run_eval(update: int):
         nonlocal sim_steps
         model.eval()
-        ret = evaluate(model, eval_env, eval_seed)
+        ret, steps = evaluate(model, eval_env, eval_seed)
         model.train()
-        sim_steps += eval_env._t
+        sim_steps += steps
         if update == 0:
             result.initial_return = ret
         result.fitness = max(result.fitness, ret)
@@ -232,22 +237,16 @@ def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop):
                 action = mean + model.log_std.exp() * torch.randn(mean.shape, generator=gen)
                 logp_buf[t] = _log_prob(mean, model.log_std, action)
             obs_buf[t], act_buf[t], done_buf[t] = obs_t, action, next_done
-            rewards, dones, nxt = np.zeros(b), np.zeros(b, dtype=bool), []
-            for k, env in enumerate(envs):
-                flat, r, terminated, truncated = env.step(action[k].numpy())
-                rewards[k] = r
-                ep_return[k] += r
-                if terminated or truncated:
-                    if truncated:
-                        truncations.append((t, k, _observe(model, env, flat)))
-                    recent.append(float(ep_return[k]))
-                    ep_return[k] = 0.0
-                    episodes[k] += 1
-                    flat = env.reset(derive_seed(seed, 4, k, episodes[k]))
-                    dones[k] = True
-                nxt.append(_observe(model, env, flat))
+            step = envs.step(action.numpy())
+            rewards, dones = step.rewards, step.terminated | step.truncated
+            ep_return += rewards
+            for j, k in enumerate(np.flatnonzero(step.truncated)):
+                truncations.append((t, int(k), step.final_obs[j]))
+            for k in np.flatnonzero(dones):
+                recent.append(float(ep_return[k]))
+                ep_return[k] = 0.0
             sim_steps += b
-            obs_now = np.stack(nxt)
+            obs_now = step.obs
             if scaler is not None:
                 rewards = scaler(rewards, dones)
             rew_buf[t] = torch.from_numpy(rewards).float()
@@ -265,8 +264,6 @@ def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop):
         model.update_normalizer(obs_buf)  # statistics of this rollout serve the next one
         if update % cfg.eval_interval == 0 or update == cfg.num_updates:
             run_eval(update)
-    for env in envs + [eval_env]:
-        env.close()
     result.env_steps = cfg.num_updates * cfg.batch_size
     result.sim_steps = sim_steps
     result.wall_time = time.perf_counter() - start

@@ -1,0 +1,108 @@
+"""A batch of environments for one robot: the simulator as PPO sees it, here or behind ROS.
+
+PPO steps ``num_envs`` copies of one robot together: ``step(actions)`` takes one action row per
+environment and gives back every environment's next observation, reward and episode end. An
+environment whose episode ends is reset at once (auto-reset) with the seed
+``derive_seed(reset_seed, 4, k, episode)``, so the stream of episodes depends on the seed alone,
+wherever the simulator runs. ``LocalEnvs`` runs EvoGym in this process; the simulator bridge
+node serves the same batch to a remote trainer (``nodes/sim_client.RemoteEnvs``) and both give
+bit-identical results.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .envs import RobotEnv
+
+OBS_KINDS = ("flat", "graph")
+
+
+def derive_seed(*parts: int) -> int:
+    """A 32-bit seed that depends on ``parts`` alone (numpy SeedSequence)."""
+    return int(np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(1)[0])
+
+
+@dataclass
+class Step:
+    obs: np.ndarray          # [b, ...] float32, after auto-reset where an episode ended
+    rewards: np.ndarray      # [b] float64, the task's raw rewards
+    terminated: np.ndarray   # [b] bool
+    truncated: np.ndarray    # [b] bool (time limit)
+    final_obs: np.ndarray    # [number truncated, ...] the observation at each truncation, env order
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Everything that defines a batch; what a remote trainer sends to open one."""
+
+    task: str
+    body: list
+    num_envs: int
+    obs_kind: str = "flat"
+    action_mode: str = "centered"
+    max_steps: int | None = None     # episode length; None: the task's own
+    reset_seed: int | None = None    # auto-reset seeds derive from it; None: no auto-reset
+
+    def __post_init__(self):
+        if self.obs_kind not in OBS_KINDS:
+            raise ValueError(f"obs_kind must be one of {OBS_KINDS}, got {self.obs_kind!r}")
+        if int(self.num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+
+
+class LocalEnvs:
+    """``spec.num_envs`` EvoGym environments in this process."""
+
+    def __init__(self, spec: EnvSpec):
+        self.spec = spec
+        self.envs = [RobotEnv(spec.task, np.asarray(spec.body), spec.action_mode, spec.max_steps)
+                     for _ in range(spec.num_envs)]
+        self.episodes = [0] * spec.num_envs
+        self.sim_steps = 0
+
+    @property
+    def num_envs(self) -> int:
+        return len(self.envs)
+
+    def _observe(self, env: RobotEnv, flat: np.ndarray) -> np.ndarray:
+        return env.graph_obs(flat) if self.spec.obs_kind == "graph" else flat
+
+    def reset(self, seeds: Sequence[int] | None = None) -> np.ndarray:
+        """Start an episode in every env: with ``seeds``, or the auto-reset rule's episode 0."""
+        if seeds is None:
+            if self.spec.reset_seed is None:
+                raise ValueError("reset() needs seeds when the batch has no reset_seed")
+            seeds = [derive_seed(self.spec.reset_seed, 4, k, 0) for k in range(self.num_envs)]
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"{len(seeds)} seeds for {self.num_envs} environments")
+        self.episodes = [0] * self.num_envs
+        return np.stack([self._observe(env, env.reset(int(s))) for env, s in zip(self.envs, seeds)])
+
+    def step(self, actions: np.ndarray) -> Step:
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, self.envs[0].num_actuators):
+            raise ValueError(f"actions of shape {actions.shape}, expected "
+                             f"{(self.num_envs, self.envs[0].num_actuators)}")
+        b = self.num_envs
+        rewards = np.zeros(b)
+        terminated, truncated = np.zeros(b, dtype=bool), np.zeros(b, dtype=bool)
+        obs, final = [], []
+        for k, env in enumerate(self.envs):
+            flat, rewards[k], terminated[k], truncated[k] = env.step(actions[k])
+            if (terminated[k] or truncated[k]) and self.spec.reset_seed is not None:
+                if truncated[k]:
+                    final.append(self._observe(env, flat))
+                self.episodes[k] += 1
+                flat = env.reset(derive_seed(self.spec.reset_seed, 4, k, self.episodes[k]))
+            obs.append(self._observe(env, flat))
+        self.sim_steps += b
+        obs = np.stack(obs)
+        final = np.stack(final) if final else np.zeros((0,) + obs.shape[1:], dtype=obs.dtype)
+        return Step(obs, rewards, terminated, truncated, final)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
