@@ -27,6 +27,7 @@ setup(
             "codesign = codesign_ros.cli:main",
             "evolution_manager = codesign_ros.nodes.evolution_manager:main",
             "trainer_worker = codesign_ros.nodes.trainer_worker:main",
+            "simulator_bridge = codesign_ros.nodes.simulator_bridge:main",
         ],
     },
 )

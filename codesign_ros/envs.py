@@ -23,7 +23,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .graph import VOXEL_SIZE, BodyGraph, build_graph
+from .graph import VOXEL_SIZE, BodyGraph, build_graph, object_voxels
 from .morphology import check_body
 
 PAPER_TASKS = ("Pusher-v1", "Thrower-v0", "Carrier-v1", "Catcher-v0")
@@ -144,6 +144,7 @@ class RobotEnv:
         rest = self.graph.rest_positions()
         self._rest_rel = (rest - rest.mean(axis=0)).astype(np.float32)
         self._task_cols = self.layout.task_columns()  # fixed per env; used every step
+        self._voxels = None  # per object: materials and corner points, for scene()
 
     @property
     def obs_dim(self) -> int:
@@ -193,6 +194,18 @@ class RobotEnv:
         task = np.broadcast_to(obs[self._task_cols], (n, lay.task_dim))
         return np.concatenate([rel, rel - self._rest_rel, vel, self._materials, task],
                               axis=1).astype(np.float32)
+
+    def scene(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Every simulator object now, voxel by voxel: (name, materials [V], polygons [V, 4, 2]
+        world corners in drawing order TL, TR, BR, BL). The robot is among them as "robot"."""
+        if self._voxels is None:
+            self._voxels = {name: object_voxels(obj.get_structure())
+                            for name, obj in self._sim_env.world.objects.items()}
+        s, out = self._sim_env, []
+        for name, (materials, corners) in self._voxels.items():
+            pos = s.object_pos_at_time(s.get_time(), name).T
+            out.append((name, materials, pos[corners[:, [0, 1, 3, 2]]]))
+        return out
 
     def close(self):
         with contextlib.suppress(Exception):

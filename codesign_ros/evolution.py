@@ -38,7 +38,7 @@ from .fsutil import atomic_write_bytes, atomic_write_json
 from .inheritance import map_weights
 from .morphology import body_from_hash, body_hash, mutate, random_body
 from .policies import PolicyConfig, make_actor_critic
-from .ppo import PPOConfig, TrainResult, derive_seed, train_ppo
+from .ppo import PPOConfig, TrainResult, derive_seed, evaluation_seed, train_ppo
 
 CHECKPOINT_VERSION = 1
 _TAG_INIT, _TAG_BREED, _TAG_TRAIN, _TAG_WEIGHTS = 11, 12, 13, 14
@@ -231,6 +231,16 @@ class CoDesign:
                    body=robot.body, seed=robot_seed(cfg.seed, robot.id), ppo=cfg.ppo,
                    policy=dataclasses.asdict(cfg.policy), init_weights=init,
                    init_seed=derive_seed(cfg.seed, _TAG_WEIGHTS, robot.id))
+
+    def robot_blob(self, robot_id: int, generation: int) -> bytes:
+        """A trained robot's weights, with what an evaluator needs in the header."""
+        robot, cfg = self.robots[robot_id], self.config
+        model = weights.load(self.robot_dir() / f"{robot_id}.safetensors")
+        return weights.to_bytes(model, {
+            "robot_id": robot_id, "generation": generation, "fitness": repr(robot.fitness),
+            "parent": "" if robot.parent is None else robot.parent, "run_seed": cfg.seed,
+            "eval_seed": evaluation_seed(robot_seed(cfg.seed, robot_id)),
+            "action_mode": cfg.ppo.action_mode})
 
     def saved_result(self, robot: Robot) -> dict | None:
         """The result file of a robot trained before a restart, if complete."""

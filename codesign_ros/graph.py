@@ -93,9 +93,9 @@ def _neighbours(body: np.ndarray):
     return has
 
 
-def build_graph(body) -> BodyGraph:
-    """BuildGraph: the point-mass graph of ``body`` in simulator order (see module docstring)."""
-    body = check_body(body)
+def _walk(body: np.ndarray):
+    """ObjectCreator's walk over the filled cells of any structure: the point masses' lattice
+    corners in simulator order, and each filled cell's four corner points (TL, TR, BL, BR)."""
     rows, cols = body.shape
     has = _neighbours(body)
     corners: dict[tuple[int, int], list[int | None]] = {}
@@ -140,7 +140,23 @@ def build_graph(body) -> BodyGraph:
             voxel_cells.append((r, c))
             voxel_corners.append(list(mine))
 
-    voxel_corners_arr = np.asarray(voxel_corners, dtype=np.int64)
+    return node_cells, voxel_cells, np.asarray(voxel_corners, dtype=np.int64).reshape(-1, 4)
+
+
+def object_voxels(structure) -> tuple[np.ndarray, np.ndarray]:
+    """(materials [V], corner point indices [V, 4] as TL, TR, BL, BR) of any simulator object's
+    structure (the ground and boxes included), in the order the simulator numbers its points."""
+    structure = np.asarray(structure)
+    _, cells, corners = _walk(structure)
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    return structure[cells[:, 0], cells[:, 1]], corners
+
+
+def build_graph(body) -> BodyGraph:
+    """BuildGraph: the point-mass graph of ``body`` in simulator order (see module docstring)."""
+    body = check_body(body)
+    node_cells, voxel_cells, voxel_corners_arr = _walk(body)
+
     sides = set()
     for tl, tr, bl, br in voxel_corners_arr:
         for a, b in ((tl, tr), (bl, br), (tl, bl), (tr, br)):

@@ -151,6 +151,11 @@ def evaluate(model: ActorCritic, env, seed: int) -> tuple[float, int]:
             obs = step.obs
 
 
+def evaluation_seed(seed: int) -> int:
+    """The episode seed of a training run's deterministic evaluations."""
+    return derive_seed(seed, 3)
+
+
 class TrainingCancelled(Exception):
     """Raised inside train_ppo when its ``should_stop`` says so (a worker shutting down)."""
 
@@ -192,7 +197,7 @@ def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop, make_env
 def _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start):
     gen = torch.Generator().manual_seed(derive_seed(seed, 1))
     np_rng = np.random.default_rng(derive_seed(seed, 2))
-    eval_seed = derive_seed(seed, 3)
+    eval_seed = evaluation_seed(seed)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
     scaler = _RewardScaler(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
     obs_now = envs.reset()

@@ -61,6 +61,7 @@ class LocalEnvs:
         self.envs = [RobotEnv(spec.task, np.asarray(spec.body), spec.action_mode, spec.max_steps)
                      for _ in range(spec.num_envs)]
         self.episodes = [0] * spec.num_envs
+        self.flats: list[np.ndarray | None] = [None] * spec.num_envs  # last raw observations
         self.sim_steps = 0
 
     @property
@@ -79,7 +80,8 @@ class LocalEnvs:
         if len(seeds) != self.num_envs:
             raise ValueError(f"{len(seeds)} seeds for {self.num_envs} environments")
         self.episodes = [0] * self.num_envs
-        return np.stack([self._observe(env, env.reset(int(s))) for env, s in zip(self.envs, seeds)])
+        self.flats = [env.reset(int(s)) for env, s in zip(self.envs, seeds)]
+        return np.stack([self._observe(env, f) for env, f in zip(self.envs, self.flats)])
 
     def step(self, actions: np.ndarray) -> Step:
         actions = np.asarray(actions)
@@ -97,6 +99,7 @@ class LocalEnvs:
                     final.append(self._observe(env, flat))
                 self.episodes[k] += 1
                 flat = env.reset(derive_seed(self.spec.reset_seed, 4, k, self.episodes[k]))
+            self.flats[k] = flat
             obs.append(self._observe(env, flat))
         self.sim_steps += b
         obs = np.stack(obs)

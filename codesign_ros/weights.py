@@ -45,20 +45,20 @@ def data_sha256(blob: bytes) -> str:
     return hashlib.sha256(blob[8 + n:]).hexdigest()
 
 
-def read_metadata(data: bytes) -> dict[str, str]:
+def read_metadata(data: bytes, what: str = "weight blob") -> dict[str, str]:
     """The safetensors header's metadata, without loading the tensors."""
     if len(data) < 8:
-        raise WeightsError("weight blob too short for a safetensors header")
+        raise WeightsError(f"{what} too short for a safetensors header")
     n = int.from_bytes(data[:8], "little")
     if n <= 0 or 8 + n > len(data):
-        raise WeightsError("weight blob has a corrupt safetensors header length")
+        raise WeightsError(f"{what} has a corrupt safetensors header length")
     try:
         header = json.loads(data[8:8 + n])
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise WeightsError(f"weight blob header is not JSON: {exc}") from exc
+        raise WeightsError(f"{what} header is not JSON: {exc}") from exc
     meta = header.get("__metadata__") if isinstance(header, dict) else None
     if not isinstance(meta, dict):
-        raise WeightsError("weight blob carries no metadata")
+        raise WeightsError(f"{what} carries no metadata")
     return meta
 
 

@@ -1,13 +1,19 @@
-"""What crosses the wire, without ROS: JSON payloads checked against msg_schemas/, and
-safetensors weight blobs with a sha256 of their tensor data in the header metadata.
+"""What crosses the wire, without ROS: JSON payloads checked against msg_schemas/, safetensors
+weight blobs with a sha256 of their tensor data in the header metadata, and tensor messages
+(safetensors whose header carries a JSON document checked against a schema).
 
 Every decoder raises WireError with a specific message; the nodes log it and drop the message.
 """
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 
 import jsonschema
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load as st_load
+from safetensors.numpy import save as st_save
 
 from .schemas import load_schema
 from .weights import WeightsError, data_sha256, read_metadata
@@ -19,9 +25,21 @@ class WireError(ValueError):
     """A message that is malformed, violates its schema, or fails its checksum."""
 
 
+@lru_cache(maxsize=None)
+def _validator(schema: str):
+    cls = jsonschema.validators.validator_for(load_schema(schema))
+    return cls(load_schema(schema))
+
+
+def _check(schema: str, payload) -> None:
+    error = jsonschema.exceptions.best_match(_validator(schema).iter_errors(payload))
+    if error is not None:
+        raise error
+
+
 def encode_json(schema: str, payload: dict) -> str:
     try:
-        jsonschema.validate(payload, load_schema(schema))
+        _check(schema, payload)
     except jsonschema.ValidationError as exc:  # our own bug: say so loudly
         raise WireError(f"refusing to send an invalid {schema}: {exc.message}") from exc
     return json.dumps(payload, sort_keys=True)
@@ -33,7 +51,7 @@ def decode_json(schema: str, text: str) -> dict:
     except (json.JSONDecodeError, TypeError) as exc:
         raise WireError(f"{schema}: not JSON ({exc})") from exc
     try:
-        jsonschema.validate(payload, load_schema(schema))
+        _check(schema, payload)
     except jsonschema.ValidationError as exc:
         where = "/".join(str(p) for p in exc.absolute_path) or "(top)"
         raise WireError(f"{schema}: schema violation at {where}: {exc.message}") from exc
@@ -51,7 +69,7 @@ def check_blob(blob: bytes, max_bytes: int = DEFAULT_MAX_BLOB,
         raise WireError(str(exc)) from exc
     if meta_schema is not None:
         try:
-            jsonschema.validate(meta, load_schema(meta_schema))
+            _check(meta_schema, meta)
         except jsonschema.ValidationError as exc:
             raise WireError(f"{meta_schema}: {exc.message}") from exc
     want = meta.get("sha256")
@@ -61,3 +79,28 @@ def check_blob(blob: bytes, max_bytes: int = DEFAULT_MAX_BLOB,
     if got != want:
         raise WireError(f"weight blob sha256 mismatch (header {want[:12]}..., data {got[:12]}...)")
     return meta
+
+
+def encode_tensors(schema: str, header: dict, tensors: dict[str, np.ndarray]) -> bytes:
+    """A tensor message: safetensors bytes whose metadata 'json' is ``header`` (validated)."""
+    return st_save({k: np.ascontiguousarray(v) for k, v in tensors.items()},
+                   metadata={"json": encode_json(schema, header)})
+
+
+def decode_tensors(schema: str, blob: bytes,
+                   max_bytes: int = DEFAULT_MAX_BLOB) -> tuple[dict, dict[str, np.ndarray]]:
+    """(header, tensors) of a tensor message; WireError when it is not one."""
+    if len(blob) > max_bytes:
+        raise WireError(f"{schema}: message of {len(blob)} bytes exceeds the limit of {max_bytes}")
+    try:
+        meta = read_metadata(blob, "message")
+    except WeightsError as exc:
+        raise WireError(f"{schema}: {exc}") from exc
+    if "json" not in meta:
+        raise WireError(f"{schema}: safetensors metadata has no 'json' header")
+    header = decode_json(schema, meta["json"])
+    try:
+        tensors = st_load(blob)
+    except (SafetensorError, ValueError) as exc:
+        raise WireError(f"{schema}: corrupt tensor data ({exc})") from exc
+    return header, tensors

@@ -1,70 +1,14 @@
 """The ROS 2 system for real: manager and trainer workers as separate processes on Fast DDS."""
-import itertools
 import json
-import os
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-import pytest
 
 from codesign_ros.config import load_config
 from codesign_ros.evolution import run_codesign
 
-BIN = Path(sys.executable).parent
 SMOKE = "config/smoke.yaml"
-_domains = itertools.count()
-
-
-class System:
-    """Starts nodes on a private ROS domain (localhost discovery) and stops them by PID."""
-
-    def __init__(self, tmp: Path):
-        self.tmp = tmp
-        self.env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                        ROS_DOMAIN_ID=str(10 + (os.getpid() * 7 + next(_domains)) % 90))
-        self.procs: dict[str, subprocess.Popen] = {}
-
-    def start(self, name: str, exe: str, *params: str) -> subprocess.Popen:
-        args = [str(BIN / exe), "--ros-args"]
-        for p in params:
-            args += ["-p", p]
-        log = open(self.tmp / f"{name}.log", "w")
-        proc = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT)
-        self.procs[name] = proc
-        return proc
-
-    def log(self, name: str) -> str:
-        return (self.tmp / f"{name}.log").read_text()
-
-    def wait_log(self, name: str, text: str, timeout: float = 120) -> None:
-        deadline = time.time() + timeout
-        while time.time() < deadline:
-            if text in self.log(name):
-                return
-            time.sleep(0.05)
-        raise AssertionError(f"{name} never logged {text!r}:\n{self.log(name)}")
-
-    def stop_all(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-
-
-@pytest.fixture
-def system(tmp_path):
-    s = System(tmp_path)
-    yield s
-    s.stop_all()
 
 
 def test_two_workers_reproduce_the_single_process_run(system, tmp_path):

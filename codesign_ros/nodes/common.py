@@ -14,6 +14,13 @@ RESULTS = "/codesign/results"            # std_msgs/UInt8MultiArray, trained wei
 PROGRESS = "/codesign/progress"          # std_msgs/String, heartbeat.schema.json
 GENERATIONS = "/codesign/generations"    # std_msgs/String, generation_report.schema.json
 STATUS = "/codesign/status"              # std_msgs/String, manager status JSON
+BEST_ROBOT = "/codesign/best_robot"      # std_msgs/UInt8MultiArray, best robot's weights (latched)
+EVALUATIONS = "/codesign/evaluations"    # std_msgs/String, evaluation.schema.json
+
+
+def sim_topic(bridge: str, leaf: str) -> str:
+    """Topics of the simulator bridge called ``bridge``: /codesign/sim/<bridge>/<leaf>."""
+    return f"/codesign/sim/{bridge}/{leaf}"
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
@@ -21,6 +28,10 @@ RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
 LATCHED = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
+# Only the newest sample matters to a late joiner (the best robot so far).
+LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                    history=HistoryPolicy.KEEP_LAST)
 
 
 def declare(node, parameters: dict) -> dict:

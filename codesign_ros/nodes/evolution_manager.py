@@ -21,8 +21,20 @@ from ..config import ConfigError, load_config
 from ..evolution import CoDesign, JobResult
 from ..leases import LeaseBook
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
-from .common import (GENERATIONS, GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS,
-                     STATUS, declare, run_node)
+from .common import (
+    BEST_ROBOT,
+    GENERATIONS,
+    GET_JOB,
+    JOB_WEIGHTS,
+    LATCHED,
+    LATEST,
+    PROGRESS,
+    RELIABLE,
+    RESULTS,
+    STATUS,
+    declare,
+    run_node,
+)
 
 PARAMETERS = {
     "task": ("Thrower-v0", "EvoGym task id"),
@@ -61,6 +73,7 @@ class EvolutionManager(Node):
         self.pub_weights = self.create_publisher(UInt8MultiArray, JOB_WEIGHTS, LATCHED)
         self.pub_gen = self.create_publisher(String, GENERATIONS, LATCHED)
         self.pub_status = self.create_publisher(String, STATUS, LATCHED)
+        self.pub_best = self.create_publisher(UInt8MultiArray, BEST_ROBOT, LATEST)
         self.create_service(Trigger, GET_JOB, self.on_get_job)
         self.create_subscription(UInt8MultiArray, RESULTS, self.on_result, RELIABLE)
         self.create_subscription(String, PROGRESS, self.on_progress, RELIABLE)
@@ -77,6 +90,7 @@ class EvolutionManager(Node):
         while not self.run.finished and self.run.generation_complete():
             report = self.run.finish_generation()
             self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
+            self._publish_best(report)
             self.get_logger().info(f"generation {report['generation']}: best "
                                    f"{report['best_fitness']:.3f} mean {report['mean_fitness']:.3f} "
                                    f"({report['robots_trained']}/{self.run.config.budget} robots)")
@@ -103,6 +117,16 @@ class EvolutionManager(Node):
                 payload["init_sha256"] = check_blob(job.init_weights, 1 << 62)["sha256"]
             self.jobs[job_id] = (encode_json("job", payload), job.init_weights)
         return self.jobs[job_id]
+
+    def _publish_best(self, report: dict) -> None:
+        try:
+            blob = self.run.robot_blob(report["best_robot"], report["generation"])
+        except (OSError, ValueError) as exc:
+            self.get_logger().error(f"cannot publish the best robot: {exc}")
+            return
+        msg = UInt8MultiArray()
+        msg.data = blob
+        self.pub_best.publish(msg)
 
     # ---- callbacks ---------------------------------------------------------------------------
     def on_get_job(self, request, response):
@@ -186,12 +210,19 @@ class EvolutionManager(Node):
 
     def _publish_status(self) -> None:
         waiting = bool(self.book.queue) and not self.book.leases
+        idle = time.monotonic() - self.last_lease
+        state = ("finished" if self.run.finished else
+                 "waiting for workers" if waiting else "training")
+        if waiting and idle >= 30 and int(idle) % 30 == 0:
+            self.get_logger().warning(f"waiting for workers: no trainer worker has taken a job "
+                                      f"for {idle:.0f} s ({len(self.book.queue)} queued)")
         status = {
+            "state": state,
             "generation": self.run.generation, "robots_trained": self.run.robots_trained,
             "budget": self.run.config.budget, "finished": self.run.finished,
             "queued": list(self.book.queue), "leased": sorted(self.book.leases),
             "waiting_for_workers": waiting,
-            "idle_s": round(time.monotonic() - self.last_lease, 1) if waiting else 0.0,
+            "idle_s": round(idle, 1) if waiting else 0.0,
         }
         self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
 

@@ -1,9 +1,11 @@
 """trainer_worker: pulls a job when idle, trains the robot with PPO, returns the weights.
 
     ros2 run codesign_ros trainer_worker [--ros-args -p worker_name:=gpu-box-1]
+    ros2 run codesign_ros trainer_worker --ros-args -p simulator_bridges:=sim1,sim2
 
 Any number of workers, started and stopped at any time. Training runs in a thread so the node
-keeps answering (heartbeats every second); SIGINT/SIGTERM give the current lease back.
+keeps answering (heartbeats every second); SIGINT/SIGTERM give the current lease back. The
+simulator runs in this process unless ``simulator_bridges`` names bridges (round robin per job).
 """
 from __future__ import annotations
 
@@ -21,14 +23,18 @@ from .. import weights
 from ..evolution import Job, train_job
 from ..ppo import PPOConfig, TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
-from .common import (GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, declare,
-                     run_node)
+from .common import GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, declare, run_node
+from .sim_client import BridgeClient, RemoteEnvs
 
 PARAMETERS = {
     "worker_name": ("", "name in heartbeats and logs; empty: host-pid"),
     "poll_period_s": (0.5, "how often an idle worker asks for a job"),
     "weights_timeout_s": (30.0, "how long to wait for a job's inherited weights"),
     "max_blob_bytes": (DEFAULT_MAX_BLOB, "largest weight blob accepted"),
+    "simulator_bridges": ("", "comma-separated simulator_bridge names to simulate in; "
+                              "empty: in this process"),
+    "bridge_timeout_s": (30.0, "how long to wait for a simulator bridge's answer"),
+    "retry_after_failure_s": (5.0, "pause before asking for a job after one failed"),
 }
 
 
@@ -52,6 +58,14 @@ class TrainerWorker(Node):
         self.thread: threading.Thread | None = None
         self.stopping = threading.Event()
         self.progress = {"update": 0, "eval_return": None}
+        self.retry_after = float(p["retry_after_failure_s"])
+        self.failed_at = -1e9
+        bridges = [b.strip() for b in str(p["simulator_bridges"]).split(",") if b.strip()]
+        self.bridges = None
+        if bridges:
+            self.bridges = BridgeClient(f"trainer_worker_sim_{os.getpid()}", bridges,
+                                        float(p["bridge_timeout_s"]), self.max_blob,
+                                        self.stopping.is_set)
         self.create_timer(float(p["poll_period_s"]), self.on_poll)
         self.create_timer(1.0, self.on_heartbeat)
         self.get_logger().info(f"trainer worker {self.name} ready")
@@ -81,6 +95,8 @@ class TrainerWorker(Node):
         if self.job is not None or self.request is not None or self.thread is not None:
             return
         if not self.client.service_is_ready():
+            return
+        if time.monotonic() - self.failed_at < self.retry_after:
             return
         self.request = self.client.call_async(Trigger.Request())
         self.request_since = time.monotonic()
@@ -131,7 +147,13 @@ class TrainerWorker(Node):
         try:
             def on_eval(entry):
                 self.progress = {"update": entry["update"], "eval_return": entry["eval_return"]}
-            res = train_job(job, on_eval=on_eval, should_stop=self.stopping.is_set)
+            make_envs = None
+            if self.bridges is not None:
+                bridge = self.bridges.pick()  # one bridge per job: training and evaluation
+                make_envs = lambda spec: RemoteEnvs(self.bridges, spec, job.robot_id,  # noqa: E731
+                                                    bridge)
+            res = train_job(job, on_eval=on_eval, should_stop=self.stopping.is_set,
+                            make_envs=make_envs)
             model = weights.from_bytes(res.weights)
             blob = weights.to_bytes(model, {
                 "schema": "codesign_ros/result_meta/1", "job_id": job.job_id,
@@ -146,8 +168,9 @@ class TrainerWorker(Node):
         except TrainingCancelled:
             pass  # close() gives the lease back
         except Exception as exc:  # noqa: BLE001 - a failed job must not kill the worker
-            self.get_logger().error(f"job {job.job_id} failed: {exc!r}; giving it back")
+            self.get_logger().error(f"job {job.job_id} failed: {exc}; giving it back")
             self._beat("released")
+            self.failed_at = time.monotonic()
         finally:
             if not self.stopping.is_set():
                 self.job = None
@@ -174,6 +197,8 @@ class TrainerWorker(Node):
         if job is not None:
             self._beat("released")
             self.get_logger().info(f"gave job {job['job_id']} back")
+        if self.bridges is not None and (self.thread is None or not self.thread.is_alive()):
+            self.bridges.destroy()
 
 
 def main(args=None):

@@ -1,0 +1,83 @@
+"""Standard messages for what a simulator shows: numeric matrices and robot geometry.
+
+Matrices are std_msgs/Float32MultiArray with a filled layout (row-major, labelled dims), and a
+scene is a visualization_msgs/MarkerArray with one TRIANGLE_LIST marker per simulator object:
+two triangles per voxel, coloured by material, so RViz and Foxglove draw the robot as is.
+"""
+from __future__ import annotations
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point
+from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
+
+# EvoGym's materials: empty, rigid, soft, horizontal actuator, vertical actuator, fixed
+MATERIAL_RGBA = {
+    0: (0.0, 0.0, 0.0, 0.0), 1: (0.15, 0.15, 0.15, 1.0), 2: (0.75, 0.75, 0.75, 1.0),
+    3: (0.99, 0.55, 0.20, 1.0), 4: (0.30, 0.60, 0.90, 1.0), 5: (0.45, 0.38, 0.30, 1.0),
+}
+FIXED = 5
+FRAME = "world"
+
+
+def matrix(values: np.ndarray, labels: tuple[str, ...]) -> Float32MultiArray:
+    """A Float32MultiArray holding ``values`` (any shape) row-major, one labelled dim per axis."""
+    values = np.ascontiguousarray(values, dtype=np.float32)
+    if values.ndim != len(labels):
+        raise ValueError(f"{values.ndim}-d values need {values.ndim} labels, got {labels}")
+    msg = Float32MultiArray()
+    stride = values.size
+    for label, size in zip(labels, values.shape):
+        msg.layout.dim.append(MultiArrayDimension(label=label, size=int(size), stride=int(stride)))
+        stride //= max(int(size), 1)
+    msg.data = values.ravel().tolist()
+    return msg
+
+
+def from_matrix(msg: Float32MultiArray) -> np.ndarray:
+    """The array a ``matrix`` message holds."""
+    shape = tuple(d.size for d in msg.layout.dim)
+    return np.asarray(msg.data, dtype=np.float32)[msg.layout.data_offset:].reshape(shape)
+
+
+def stamp(sim_time_s: float) -> Time:
+    ns = int(round(sim_time_s * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class SceneMarkers:
+    """Builds MarkerArrays of a RobotEnv's scene; fixed objects (the ground) are built once."""
+
+    def __init__(self):
+        self._fixed: dict[str, Marker] = {}
+
+    def __call__(self, scene, sim_time_s: float) -> MarkerArray:
+        out = MarkerArray()
+        t = stamp(sim_time_s)
+        for i, (name, materials, polygons) in enumerate(scene):
+            fixed = bool(np.all(materials == FIXED))
+            marker = self._fixed.get(name) if fixed else None
+            if marker is None:
+                marker = _triangles(name, i, materials, polygons)
+                if fixed:
+                    self._fixed[name] = marker
+            marker.header.stamp = t
+            out.markers.append(marker)
+        return out
+
+
+def _triangles(name: str, marker_id: int, materials: np.ndarray, polygons: np.ndarray) -> Marker:
+    m = Marker()
+    m.header.frame_id = FRAME
+    m.ns, m.id = name, marker_id
+    m.type, m.action = Marker.TRIANGLE_LIST, Marker.ADD
+    m.pose.orientation.w = 1.0
+    m.scale.x = m.scale.y = m.scale.z = 1.0
+    m.frame_locked = True
+    for material, quad in zip(materials.tolist(), polygons.tolist()):
+        color = ColorRGBA(**dict(zip("rgba", MATERIAL_RGBA.get(int(material), (1, 0, 1, 1)))))
+        for k in (0, 1, 2, 0, 2, 3):  # TL TR BR, TL BR BL
+            m.points.append(Point(x=quad[k][0], y=quad[k][1], z=0.0))
+            m.colors.append(color)
+    return m
