@@ -1,4 +1,8 @@
-"""Command line: ``python -m codesign_ros run --task T --method M --config C --out DIR``."""
+"""Command line.
+
+    python -m codesign_ros run --task T --method M --config C --out DIR
+    python -m codesign_ros plot RUN_DIR... --out FIG [--gallery GALLERY]
+"""
 from __future__ import annotations
 
 import argparse
@@ -21,6 +25,24 @@ def _run(args) -> int:
     return 0
 
 
+def _plot(args) -> int:
+    from .plots import RunFolderError, figure_paths, plot_curves, plot_gallery
+    try:
+        curves = plot_curves(args.run_dirs, args.out)
+        written = figure_paths(args.out)
+        if args.gallery:
+            plot_gallery(args.run_dirs, args.gallery)
+            written += figure_paths(args.gallery)
+    except RunFolderError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for (task, method), c in curves.items():
+        print(f"{task} / {method}: {len(c.runs)} runs; generation {c.generation[-1]}: best "
+              f"{c.mean[-1]:.3f} +- {c.std[-1]:.3f} over {c.n[-1]} runs")
+    print("wrote " + " ".join(str(p) for p in written))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m codesign_ros",
                                      description="Co-design of soft voxel robots in EvoGym.")
@@ -33,6 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder; an existing run resumes "
                                     "(default runs/<task>-<method>-seed<seed>)")
     run.set_defaults(func=_run)
+    plot = sub.add_parser("plot", help="figures of run folders: best fitness per generation "
+                                       "(mean +- std per method) and a gallery of best bodies")
+    plot.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders (--out of run)")
+    plot.add_argument("--out", required=True,
+                      help="curves figure: writes OUT.png and OUT.svg")
+    plot.add_argument("--gallery", help="also the best body of each run: GALLERY.png and .svg")
+    plot.set_defaults(func=_plot)
     return parser
 
 
