@@ -141,3 +141,30 @@ def test_worker_reports_a_missing_bridge_and_gives_the_job_back(system, tmp_path
     system.start("bridge", "simulator_bridge", "bridge_name:=absent")
     assert system.procs["manager"].wait(timeout=300) == 0, system.log("manager")
     assert "run finished: 3 robots trained" in system.log("manager")
+
+
+def test_system_with_bridges_reproduces_the_single_process_run(system, tmp_path):
+    """manager + 2 workers, each simulating in its own bridge: the same science as one process;
+    the bridges also play the best robot of every generation."""
+    import json
+
+    from codesign_ros.config import load_config
+    from codesign_ros.evolution import run_codesign
+    single = tmp_path / "single"
+    run_codesign(load_config("config/smoke.yaml"), single)
+    out = tmp_path / "distributed"
+    for b in ("sim1", "sim2"):
+        system.start(b, "simulator_bridge", f"bridge_name:={b}", "evaluate_best:=" +
+                     ("true" if b == "sim1" else "false"))
+    manager = system.start("manager", "evolution_manager", "config:=config/smoke.yaml",
+                           f"output_dir:={out}")
+    system.start("w1", "trainer_worker", "worker_name:=w1", "simulator_bridges:=sim1")
+    system.start("w2", "trainer_worker", "worker_name:=w2", "simulator_bridges:=sim2")
+    assert manager.wait(timeout=300) == 0, system.log("manager")
+    assert (single / "generations.jsonl").read_text() == (out / "generations.jsonl").read_text()
+    generations = len((out / "generations.jsonl").read_text().splitlines())
+    system.wait_log("sim1", "evaluated robot", timeout=60)
+    best = json.loads((out / "generations.jsonl").read_text().splitlines()[-1])["best_robot"]
+    system.wait_log("sim1", f"evaluated robot {best}:", timeout=60)
+    assert "session" in system.log("sim2") and "evaluated robot" not in system.log("sim2")
+    assert generations >= 2

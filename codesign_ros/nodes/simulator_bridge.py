@@ -215,7 +215,8 @@ class SimulatorBridge(Node):
         self.pub_nodes.publish(matrix(feats, ("node", "feature")))
         self.pub_edges.publish(matrix(edges, ("edge", "src_dst_dx_dy")))
         self.pub_points.publish(matrix(env.point_positions(), ("node", "xy")))
-        self.pub_markers.publish(self.markers(env.scene(), self.get_clock().now().nanoseconds * 1e-9))
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self.pub_markers.publish(self.markers(env.scene(), now))
         self.pub_step.publish(String(data=encode_json("sim_step", {
             "schema": "codesign_ros/sim_step/1", "bridge": self.name, "session": sid,
             "robot_id": robot_id, "t": env._t, "reward": reward, "terminated": terminated,
