@@ -1,8 +1,10 @@
 """The repository builds as a ROS 2 ament_python package, laid out where `ros2 run` looks."""
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -36,6 +38,7 @@ def test_colcon_installs_the_ament_index_marker_and_share_files(install):
     for name in ("paper.yaml", "quick.yaml", "smoke.yaml"):
         assert (share / "codesign_ros" / "config" / name).is_file()
     assert (share / "codesign_ros" / "msg_schemas" / "generation_report.schema.json").is_file()
+    assert (share / "codesign_ros" / "launch" / "codesign.launch.py").is_file()
 
 
 def test_the_installed_executable_runs(install):
@@ -48,3 +51,26 @@ def test_the_installed_executable_runs(install):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "--method" in proc.stdout
+
+
+def test_the_installed_nodes_start(install, tmp_path):
+    lib = install / "lib" / "codesign_ros"
+    for exe in ("evolution_manager", "trainer_worker", "simulator_bridge"):
+        assert os.access(lib / exe, os.X_OK), exe
+    site = next((install / "lib").glob("python3.*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=str(site), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    log = tmp_path / "bridge.log"
+    proc = subprocess.Popen([str(lib / "simulator_bridge")], env=env, cwd=tmp_path,
+                            stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    try:
+        deadline = time.time() + 60
+        while "simulator bridge bridge ready" not in log.read_text():
+            assert time.time() < deadline and proc.poll() is None, log.read_text()
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0, log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "Traceback" not in log.read_text()
