@@ -12,8 +12,9 @@ export ROS_DOMAIN_ID ?= 42
 setup:
 	@bash scripts/setup_env.sh
 
+# the real system: manager + 2 trainer workers + simulator bridge, one process each
 run: setup
-	$(PY) -m codesign_ros run --task Thrower-v0 --method gat-local --config config/quick.yaml --out $(RUN_DIR)
+	$(PY) scripts/run_system.py --task Thrower-v0 --method gat-local --config config/quick.yaml --out $(RUN_DIR) --workers 2
 
 test: setup
 	$(PY) -m pytest -q

@@ -1,0 +1,101 @@
+"""Run the real system on this machine: evolution manager + trainer workers + simulator bridge.
+
+    .venv/bin/python scripts/run_system.py --config config/quick.yaml --out runs/quick
+
+Each node is its own process on the ROS domain in ROS_DOMAIN_ID (default 42), with discovery
+limited to this machine. The script waits for the manager to finish the run, then stops every
+process it started (by PID; SIGINT first, then SIGKILL), also when it is interrupted itself.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="config/quick.yaml")
+    ap.add_argument("--task", default="Thrower-v0")
+    ap.add_argument("--method", default="gat-local")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="runs/quick-thrower-gat-local")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--remote-sim", action="store_true",
+                    help="workers simulate in the bridge instead of in their own process")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", "42"))
+    procs: dict[str, subprocess.Popen] = {}
+
+    def start(name: str, exe: str, *params: str) -> subprocess.Popen:
+        cmd = [str(BIN / exe), "--ros-args"] + [a for p in params for a in ("-p", p)]
+        log = open(logs / f"{name}.log", "w")
+        procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+        print(f"[system] started {name} (pid {procs[name].pid}), log {logs / (name + '.log')}")
+        return procs[name]
+
+    interrupted = []
+    signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
+    code = 1
+    started = time.monotonic()
+    try:
+        start("simulator_bridge", "simulator_bridge", "bridge_name:=bridge",
+              f"record_dir:={out / 'recordings'}")
+        manager = start("evolution_manager", "evolution_manager", f"task:={args.task}",
+                        f"method:={args.method}", f"config:={args.config}",
+                        f"seed:={args.seed}", f"output_dir:={out}")
+        remote = ["simulator_bridges:=bridge"] if args.remote_sim else []
+        for i in range(args.workers):
+            start(f"trainer_worker_{i + 1}", "trainer_worker", f"worker_name:=worker{i + 1}",
+                  *remote)
+        seen, reported = 0, set()
+        while manager.poll() is None and not interrupted:
+            time.sleep(1.0)
+            report = out / "generations.jsonl"
+            lines = report.read_text().splitlines() if report.exists() else []
+            for line in lines[seen:]:
+                r = json.loads(line)
+                print(f"[system] generation {r['generation']}: best {r['best_fitness']:.3f}, "
+                      f"mean {r['mean_fitness']:.3f}, {r['robots_trained']} robots trained "
+                      f"({time.monotonic() - started:.0f} s)", flush=True)
+            seen = len(lines)
+            for name, p in procs.items():
+                if p.poll() is not None and name not in reported:
+                    reported.add(name)
+                    print(f"[system] {name} exited with {p.returncode}; see its log")
+        code = manager.returncode if manager.returncode is not None else 130
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for name, p in procs.items():
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                print(f"[system] {name} did not stop in 30 s; killing pid {p.pid}")
+                p.kill()
+                p.wait()
+        print(f"[system] stopped {len(procs)} processes")
+    if code == 0:
+        best = json.loads((out / "best.json").read_text())
+        print(f"[system] run finished in {time.monotonic() - started:.0f} s: best robot "
+              f"{best['id']} fitness {best['fitness']:.3f}; results in {out}")
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
