@@ -49,6 +49,10 @@ PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 # exact version keeps pip from resolving a multi-GB CUDA build.
 "${PIP[@]}" install "torch==2.13.0"
 "${PIP[@]}" install -r requirements.txt
+# Rerun's Viewer sends usage analytics unless this user opted out; rerun-sdk 0.41 reads no
+# environment variable that turns them off, only this per-user setting
+# ($XDG_CONFIG_HOME/rerun/analytics.json). codesign_ros.viz sets it again before it logs.
+"$VENV/bin/rerun" analytics disable
 
 # --- 3. EvoGym, patched and cached --------------------------------------------------------
 pytag="$("$VENV/bin/python" -c 'import sys; print(f"cp{sys.version_info.major}{sys.version_info.minor}")')"

@@ -20,6 +20,7 @@ from std_srvs.srv import Trigger
 from ..config import ConfigError, load_config
 from ..evolution import CoDesign, JobResult
 from ..leases import LeaseBook
+from ..viz import RunViz, parse_mode
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
 from .common import (
     BEST_ROBOT,
@@ -47,6 +48,9 @@ PARAMETERS = {
     "lease_timeout_s": (120.0, "seconds a job stays leased without a heartbeat"),
     "max_blob_bytes": (DEFAULT_MAX_BLOB, "largest weight blob accepted"),
     "exit_when_done": (True, "stop the node when the run has finished"),
+    "rerun": ("save", "Rerun view of the generations: save (output_dir/run.rrd), spawn (a "
+                      "viewer too), connect or a viewer URL (rerun+http://host:9876/proxy; "
+                      "streams there too), off"),
 }
 
 
@@ -61,7 +65,14 @@ class EvolutionManager(Node):
                           seed=int(p["seed"]),
                           population_size=int(p["population_size"]) or None,
                           robots=int(p["robots"]) or None)
+        try:
+            rerun_mode, rerun_url = parse_mode(p["rerun"])
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
         self.run = CoDesign.open(cfg, p["output_dir"])
+        self.viz = RunViz(p["output_dir"], rerun_mode, rerun_url)
+        for report in self.run.reports:  # a resumed run's file is written again from the start
+            self.viz.log_generation(report, cfg.task, cfg.method)
         recovered = self.run.recover_saved()
         if self.run.resumed:
             self.get_logger().info(f"resumed {p['output_dir']}: generation {self.run.generation}, "
@@ -90,6 +101,7 @@ class EvolutionManager(Node):
         while not self.run.finished and self.run.generation_complete():
             report = self.run.finish_generation()
             self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
+            self.viz.log_generation(report, self.run.config.task, self.run.config.method)
             self._publish_best(report)
             self.get_logger().info(f"generation {report['generation']}: best "
                                    f"{report['best_fitness']:.3f} mean {report['mean_fitness']:.3f} "
@@ -228,6 +240,7 @@ class EvolutionManager(Node):
 
     def close(self) -> None:
         self.run.save()
+        self.viz.close()
 
 
 def main(args=None):

@@ -1,0 +1,513 @@
+"""Rerun views of co-design runs: fitness per generation, the living bodies, rollouts voxel by
+voxel with the GAT's attention on the body graph, and the simulator bridge's MCAP recordings.
+
+One Rerun recording per run folder (its id is a UUID of the folder's absolute path, so a resumed
+run continues the same recording in a viewer). Entity paths:
+
+    fitness/<method>/best, fitness/<method>/mean   Scalars                      timeline generation
+    population/rank_<k>/voxels                     Mesh3D: k-th best body, at rest (voxel units)
+    population/rank_<k>/frame                      LineStrips3D: its cell, labelled "#id fitness"
+    log                                            TextLog, one line per generation
+    rollout/<name>/<object>                        Mesh3D per simulator object   timelines step,
+    rollout/<name>/attention                       LineStrips3D (GAT policies)        sim_time
+    rollout/<name>/reward, .../return              Scalars
+
+Voxels: Rerun has no filled 2-D polygon, so each voxel is two flat triangles (TL TR BR, TL BR BL)
+at z = 0 of a Mesh3D, vertex-coloured by material (nodes/views.py, the colours RViz gets), shown
+in 3-D views whose eye looks down the z axis (view coordinates RUB: x right, y up, as EvoGym).
+
+Attention: the GAT's actor attention alpha_ij on edge j -> i (mean over heads,
+GATActorCritic.attention) is drawn on the half of side {i, j} next to its target i, so both
+directions of a side show. Node i spreads attention over its d_i in-neighbours and itself, so
+r_ij = (d_i + 1) alpha_ij is 1 for uniform attention; the colour (viridis) maps r in [0, 2] and
+the width grows with r.
+
+Analytics: Rerun's usage analytics are sent by its Viewer and web-viewer server, never by
+logging or saving. Rerun 0.41 reads no environment variable that turns them off
+(FORCE_RERUN_ANALYTICS only turns them on; there is no RERUN_ANALYTICS); the opt-out is the
+per-user file written by ``rerun analytics disable`` ($XDG_CONFIG_HOME/rerun/analytics.json,
+"analytics_enabled": false). ``disable_analytics`` writes it before this module streams to
+or spawns a viewer or saves a file, and scripts/setup_env.sh writes it at set-up. Spawned
+viewers also skip their welcome screen.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import uuid
+import warnings
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+import torch
+
+from .morphology import EMPTY, body_from_hash
+from .plots import METHOD_COLORS, METHOD_LABELS
+
+MODES = ("off", "save", "spawn", "connect")
+URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
+APPLICATION_ID = "codesign_ros"
+RRD_NAME = "run.rrd"
+# Simulated seconds per env step: EvoGym's Sim::step() runs 30 substeps of dt = 1e-4 (its C++
+# integrator's time; its Python API exposes none). The simulator bridge stamps steps the same.
+SIM_DT = 30 * 0.0001
+FIXED = 5                      # EvoGym's material of fixed objects (the ground), as views.py
+_SPAWN_PORT = 9876
+_VIRIDIS = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98),
+                     (253, 231, 37)], dtype=np.float64)
+_Z_LINES = 0.004               # graph lines just in front of the voxels (z towards the eye)
+
+
+# --- analytics and modes -------------------------------------------------------------------
+
+def _rerun_executable() -> str | None:
+    """rerun-sdk's CLI and viewer in this environment (its bin/ need not be on PATH)."""
+    script = Path(sys.executable).parent / "rerun"
+    return str(script) if script.exists() else None
+
+
+@lru_cache(maxsize=1)
+def disable_analytics() -> None:
+    """Opt this user out of Rerun's usage analytics (``rerun analytics disable``), once per
+    process; the Viewers this user starts then send nothing."""
+    script = _rerun_executable()
+    cli = [script] if script else [sys.executable, "-m", "rerun_cli"]
+    try:
+        proc = subprocess.run([*cli, "analytics", "disable"], capture_output=True, text=True,
+                              timeout=60)
+        said = proc.stdout + proc.stderr
+    except (OSError, subprocess.SubprocessError) as exc:
+        proc, said = None, str(exc)
+    # `python -m rerun_cli` exits 0 whatever happened, so also look for its confirmation
+    if proc is None or proc.returncode != 0 or "Analytics disabled" not in said:
+        raise RuntimeError(f"cannot opt out of Rerun's analytics: `{' '.join(cli)} analytics "
+                           f"disable` said: {said.strip()}")
+
+
+def parse_mode(value: str) -> tuple[str, str | None]:
+    """(mode, url) of a setting: one of MODES, or a viewer's gRPC URL (which means connect)."""
+    value = str(value).strip()
+    if value.startswith(URL_SCHEMES):
+        return "connect", value
+    if value not in MODES:
+        raise ValueError(f"rerun must be one of {', '.join(MODES)} or a viewer URL "
+                         f"({' '.join(URL_SCHEMES)}...), got {value!r}")
+    return value, None
+
+
+def _open_stream(recording_id: str, mode: str, rrd: Path | None, url: str | None):
+    """A RecordingStream writing to ``rrd`` and, for spawn/connect, streaming to a viewer."""
+    if mode not in MODES or mode == "off":
+        raise ValueError(f"mode must be one of {', '.join(MODES[1:])}, got {mode!r}")
+    disable_analytics()
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    sinks = []
+    if rrd is not None:
+        rrd.parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(rrd))
+    if mode == "spawn":
+        rr.spawn(port=_SPAWN_PORT, connect=False, hide_welcome_screen=True,
+                 executable_path=_rerun_executable(), recording=rec)
+        url = url or f"rerun+http://127.0.0.1:{_SPAWN_PORT}/proxy"
+    if mode in ("spawn", "connect"):
+        sinks.append(rr.GrpcSink(url))
+    rec.set_sinks(*sinks)
+    rec.log("/", rr.ViewCoordinates.RUB, static=True)
+    return rec
+
+
+# --- geometry ------------------------------------------------------------------------------
+
+@lru_cache(maxsize=1)
+def _material_rgba() -> np.ndarray:
+    """[6, 4] uint8 colours of EvoGym's materials (nodes/views.py; imported late: it is ROS)."""
+    from .nodes.views import MATERIAL_RGBA
+    out = np.zeros((max(MATERIAL_RGBA) + 1, 4), dtype=np.uint8)
+    for m, rgba in MATERIAL_RGBA.items():
+        out[m] = np.round(np.asarray(rgba) * 255)
+    return out
+
+
+def material_colors(materials: np.ndarray) -> np.ndarray:
+    """[V] materials -> [V, 4] uint8 RGBA (magenta for an unknown material)."""
+    table = _material_rgba()
+    m = np.asarray(materials, dtype=np.int64)
+    out = np.tile(np.array([255, 0, 255, 255], dtype=np.uint8), (m.size, 1))
+    known = (m >= 0) & (m < len(table))
+    out[known] = table[m[known]]
+    return out
+
+
+def body_polygons(body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(materials [V], corners [V, 4, 2] as TL TR BR BL) of a body at rest, in voxel units with
+    its bottom-left corner at the origin and y up; voxels row-major from the top."""
+    body = np.asarray(body)
+    rows = body.shape[0]
+    cells = np.argwhere(body != EMPTY)
+    r, c = cells[:, 0].astype(np.float64), cells[:, 1].astype(np.float64)
+    top, bottom = rows - r, rows - r - 1
+    corners = np.stack([np.stack([c, top], 1), np.stack([c + 1, top], 1),
+                        np.stack([c + 1, bottom], 1), np.stack([c, bottom], 1)], axis=1)
+    return body[cells[:, 0], cells[:, 1]], corners
+
+
+def voxel_mesh(materials: np.ndarray, polygons: np.ndarray, offset=(0.0, 0.0)) -> rr.Mesh3D:
+    """Two triangles per voxel (TL TR BR, TL BR BL) at z = 0, coloured by material.
+    materials [V], polygons [V, 4, 2] (TL TR BR BL, as RobotEnv.scene gives them)."""
+    v = len(materials)
+    pos = np.zeros((4 * v, 3), dtype=np.float32)
+    pos[:, :2] = np.asarray(polygons, dtype=np.float64).reshape(-1, 2) + np.asarray(offset)
+    base = 4 * np.arange(v, dtype=np.uint32)[:, None]
+    tri = np.concatenate([base + np.array([0, 1, 2], np.uint32),
+                          base + np.array([0, 2, 3], np.uint32)], axis=1).reshape(-1, 3)
+    return rr.Mesh3D(vertex_positions=pos, triangle_indices=tri,
+                     vertex_colors=np.repeat(material_colors(materials), 4, axis=0))
+
+
+def _viridis(x: np.ndarray) -> np.ndarray:
+    """x in [0, 1] -> [.., 3] uint8, a five-stop approximation of matplotlib's viridis."""
+    t = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0) * (len(_VIRIDIS) - 1)
+    i = np.minimum(t.astype(int), len(_VIRIDIS) - 2)
+    f = (t - i)[..., None]
+    return np.round(_VIRIDIS[i] * (1 - f) + _VIRIDIS[i + 1] * f).astype(np.uint8)
+
+
+def attention_lines(positions: np.ndarray, edge_index: np.ndarray, alpha: np.ndarray,
+                    voxel: float) -> rr.LineStrips3D:
+    """Half-edges coloured and sized by attention (module docstring).
+    positions [N, 2] world, edge_index [2, E] (source j, target i), alpha [E]."""
+    src, dst = np.asarray(edge_index)
+    alpha = np.asarray(alpha, dtype=np.float64)
+    indegree = np.bincount(dst, minlength=len(positions))
+    rel = alpha * (indegree[dst] + 1)
+    p_i, p_j = positions[dst], positions[src]
+    start, end = p_i, p_i + 0.45 * (p_j - p_i)
+    strips = np.zeros((len(src), 2, 3), dtype=np.float32)
+    strips[:, 0, :2], strips[:, 1, :2], strips[:, :, 2] = start, end, _Z_LINES
+    return rr.LineStrips3D(strips, colors=_viridis(rel / 2.0),
+                           radii=voxel * (0.02 + 0.06 * np.clip(rel, 0.0, 2.0)))
+
+
+def _blueprint(population_eye: tuple[float, float, float] | None,
+               track: str | None) -> rrb.Blueprint:
+    down = dict(kind=rrb.components.Eye3DKind.Orbital, eye_up=[0.0, 1.0, 0.0])
+    pop_eye = None
+    if population_eye is not None:
+        cx, cy, d = population_eye
+        pop_eye = rrb.EyeControls3D(position=[cx, cy, d], look_target=[cx, cy, 0.0], **down)
+    roll_eye = rrb.EyeControls3D(position=[0.0, 0.5, 4.0], look_target=[0.0, 0.5, 0.0],
+                                 tracking_entity=track, **down)
+    return rrb.Blueprint(rrb.Horizontal(
+        rrb.Vertical(rrb.TimeSeriesView(origin="fitness", name="fitness per generation"),
+                     rrb.Spatial3DView(origin="population", name="population",
+                                       eye_controls=pop_eye, line_grid=False)),
+        rrb.Vertical(rrb.Spatial3DView(origin="rollout", name="rollout",
+                                       eye_controls=roll_eye, line_grid=False),
+                     rrb.TimeSeriesView(origin="rollout", name="reward and return"),
+                     row_shares=[3, 1])))
+
+
+# --- a run ---------------------------------------------------------------------------------
+
+class RunViz:
+    """The Rerun view of one run folder: ``save`` writes <out_dir>/run.rrd; ``spawn`` also starts
+    a viewer and streams to it, ``connect`` streams to the viewer at ``url`` (default
+    rerun+http://127.0.0.1:9876/proxy); ``off`` does nothing. A resumed run's file is written
+    again from the start (``sync`` replays generations.jsonl).
+
+        with RunViz("runs/x", "save") as viz:
+            viz.log_generation(report, "Walker-v0", "gat-local")
+    """
+
+    def __init__(self, out_dir, mode: str = "save", url: str | None = None):
+        if mode not in MODES:
+            raise ValueError(f"rerun mode must be one of {', '.join(MODES)}, got {mode!r}")
+        self.out = Path(out_dir)
+        self.mode = mode
+        self.path = None if mode == "off" else self.out / RRD_NAME
+        self.logged: set[int] = set()          # generations logged
+        self._slots = 0                        # population slots drawn last
+        self._pop_eye = None
+        self._track: str | None = None
+        self._series: set[str] = set()         # fitness series given their style
+        self.rec = None
+        if mode != "off":
+            rid = str(uuid.uuid5(uuid.NAMESPACE_URL, self.out.resolve().as_uri()))
+            self.rec = _open_stream(rid, mode, self.path, url)
+            self.rec.send_recording_name(self.out.name)
+
+    def __enter__(self) -> RunViz:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _send_blueprint(self) -> None:
+        self.rec.send_blueprint(_blueprint(self._pop_eye, self._track), make_active=True,
+                                make_default=True)
+
+    def log_generation(self, report: dict, task: str, method: str) -> None:
+        """A generation report (CoDesign.finish_generation): best and mean fitness at
+        generation g, and the bodies of its population, best first, in a grid."""
+        if self.rec is None:
+            return
+        rec, g = self.rec, int(report["generation"])
+        rec.reset_time()
+        rec.set_time("generation", sequence=g)
+        color = METHOD_COLORS.get(method, "#9467bd").lstrip("#")
+        rgb = tuple(int(color[i:i + 2], 16) for i in (0, 2, 4))   # the figures' colours
+        for key, width in (("best", 2.5), ("mean", 1.0)):
+            path = f"fitness/{method}/{key}"
+            if path not in self._series:
+                rec.log(path, rr.SeriesLines(names=f"{METHOD_LABELS.get(method, method)} {key}",
+                                             colors=rgb, widths=width), static=True)
+                self._series.add(path)
+            rec.log(path, rr.Scalars(float(report[f"{key}_fitness"])))
+        robots = report["robots"]
+        bodies = [body_from_hash(r["body"]) for r in robots]
+        rows = max(b.shape[0] for b in bodies)
+        cols = max(b.shape[1] for b in bodies)
+        per_row = max(1, int(np.ceil(np.sqrt(len(robots)))))
+        for k, (robot, body) in enumerate(zip(robots, bodies)):
+            x0, y0 = (k % per_row) * (cols + 1), -(k // per_row) * (rows + 2)
+            materials, polygons = body_polygons(body)
+            rec.log(f"population/rank_{k:02d}/voxels",
+                    voxel_mesh(materials, polygons, offset=(x0, y0)))
+            frame = np.array([[x0, y0], [x0 + cols, y0], [x0 + cols, y0 + rows],
+                              [x0, y0 + rows], [x0, y0]], dtype=np.float32)
+            label = f"#{robot['id']} {robot['fitness']:.3f}" + (" new" if robot.get("newborn")
+                                                                else "")
+            rec.log(f"population/rank_{k:02d}/frame",
+                    rr.LineStrips3D([np.c_[frame, np.zeros(5)]], radii=0.03, labels=label,
+                                    colors=(255, 140, 0) if robot.get("newborn")
+                                    else (120, 120, 120)))
+        for k in range(len(robots), self._slots):
+            rec.log(f"population/rank_{k:02d}", rr.Clear(recursive=True))
+        self._slots = len(robots)
+        rec.log("log", rr.TextLog(
+            f"{task} / {method} generation {g}: best {report['best_fitness']:.3f} (robot "
+            f"{report['best_robot']}), mean {report['mean_fitness']:.3f}, "
+            f"{report['robots_trained']} robots trained"))
+        if self._pop_eye is None:
+            n_rows = -(-len(robots) // per_row)
+            width, height = per_row * (cols + 1), n_rows * (rows + 2)
+            self._pop_eye = (width / 2, rows - height / 2, 1.3 * max(width, height))
+            self._send_blueprint()
+        self.logged.add(g)
+        rec.flush(timeout_sec=0.0)  # start writing; never wait on a viewer here
+
+    def sync(self) -> int:
+        """Logs the reports of <out_dir>/generations.jsonl not logged yet; returns how many.
+        (For run_codesign's progress callback, which reports only text.)"""
+        if self.rec is None:
+            return 0
+        try:
+            config = json.loads((self.out / "config.json").read_text())
+            lines = (self.out / "generations.jsonl").read_text().splitlines()
+        except (OSError, ValueError):
+            return 0  # nothing finished yet
+        n = 0
+        for line in lines:
+            report = json.loads(line)
+            if int(report["generation"]) not in self.logged:
+                self.log_generation(report, config["task"], config["method"])
+                n += 1
+        return n
+
+    def log_rollout(self, model, *, name: str = "best", seed: int = 0,
+                    max_steps: int | None = None, action_mode: str = "centered",
+                    dt: float = SIM_DT) -> float:
+        """Plays ``model``'s deterministic policy (its actor's mean, as PPO's evaluations do)
+        for one episode of its task from ``seed`` and logs every step: each simulator object
+        voxel by voxel, the GAT's attention when the policy is a GAT, reward and return, at
+        step t (sequence "step") and t * dt seconds ("sim_time"); step 0 is the reset state.
+        Returns the episode's return."""
+        if self.rec is None:
+            return float("nan")
+        if self._track is None:
+            self._track = f"rollout/{name}/robot"
+            self._send_blueprint()
+        return _play(self.rec, model, f"rollout/{name}", seed, max_steps, action_mode, dt)
+
+    def log_best_rollout(self, max_steps: int | None = None) -> float | None:
+        """``log_rollout`` of the folder's best robot (best.json, best.safetensors) from the
+        seed of its training evaluations; None when the run has no best robot yet."""
+        if self.rec is None or not (self.out / "best.json").exists():
+            return None
+        from . import weights
+        from .evolution import robot_seed
+        from .ppo import evaluation_seed
+        best = json.loads((self.out / "best.json").read_text())
+        config = json.loads((self.out / "config.json").read_text())
+        model = weights.load(self.out / "best.safetensors")
+        return self.log_rollout(
+            model, name="best", seed=evaluation_seed(robot_seed(best["seed"], best["id"])),
+            max_steps=max_steps, action_mode=config.get("ppo", {}).get("action_mode",
+                                                                       "centered"))
+
+    def close(self) -> None:
+        """Writes out everything logged and closes the file and viewer connection."""
+        if self.rec is None:
+            return
+        rec, self.rec = self.rec, None
+        try:
+            rec.flush(timeout_sec=30.0)
+        except RuntimeError as exc:  # a viewer that went away; the file is written regardless
+            warnings.warn(f"rerun: not everything reached the viewer: {exc}", stacklevel=2)
+        finally:
+            rec.disconnect()
+
+
+def _play(rec, model, root: str, seed: int, max_steps, action_mode: str, dt: float) -> float:
+    from .graph import VOXEL_SIZE
+    from .simulation import EnvSpec, LocalEnvs
+    envs = LocalEnvs(EnvSpec(model.task, np.asarray(model.body).tolist(), 1, model.obs_kind,
+                             action_mode, max_steps))
+    env = envs.envs[0]
+    gat = hasattr(model, "attention")
+    fixed_done: set[str] = set()
+    total, t = 0.0, 0
+    was_training, threads = model.training, torch.get_num_threads()
+    model.eval()
+    torch.set_num_threads(1)  # one robot's tiny graph: threads cost ~40x more than they give
+    try:
+        obs = envs.reset([int(seed)])
+        while True:
+            rec.reset_time()
+            rec.set_time("step", sequence=t)
+            rec.set_time("sim_time", duration=t * dt)
+            for obj, materials, polygons in env.scene():
+                fixed = bool(np.all(materials == FIXED))
+                if fixed and obj in fixed_done:
+                    continue  # the ground never moves: drawn once, at step 0
+                rec.log(f"{root}/{obj}", voxel_mesh(materials, polygons))
+                if fixed:
+                    fixed_done.add(obj)
+            x = torch.from_numpy(obs)
+            if gat:
+                alpha = model.attention(x)[0].numpy()
+                rec.log(f"{root}/attention", attention_lines(
+                    env.point_positions(), env.graph.edge_index, alpha, VOXEL_SIZE))
+            with torch.inference_mode():
+                mean = model.actor(x)
+            step = envs.step(mean.numpy())
+            t += 1
+            total += float(step.rewards[0])
+            rec.set_time("step", sequence=t)
+            rec.set_time("sim_time", duration=t * dt)
+            rec.log(f"{root}/reward", rr.Scalars(float(step.rewards[0])))
+            rec.log(f"{root}/return", rr.Scalars(total))
+            if step.terminated[0] or step.truncated[0]:
+                break
+            obs = step.obs
+        rec.reset_time()
+        rec.set_time("step", sequence=t)
+        rec.set_time("sim_time", duration=t * dt)
+        for obj, materials, polygons in env.scene():
+            if obj not in fixed_done:
+                rec.log(f"{root}/{obj}", voxel_mesh(materials, polygons))
+    finally:
+        torch.set_num_threads(threads)
+        model.train(was_training)
+        envs.close()
+    rec.flush(timeout_sec=0.0)
+    return total
+
+
+# --- MCAP recordings of the simulator bridge -----------------------------------------------
+
+def _marker_mesh(marker) -> tuple[rr.Mesh3D | None, bytes]:
+    """A TRIANGLE_LIST marker as a Mesh3D with its per-vertex (or single) colour, and a key
+    of its geometry and colours (equal keys: the same drawing)."""
+    pts = np.array([(p.x, p.y, p.z) for p in marker.points], dtype=np.float32).reshape(-1, 3)
+    n = len(pts) - len(pts) % 3
+    if n == 0:
+        return None, b""
+    if len(marker.colors) >= n:
+        rgba = np.array([(c.r, c.g, c.b, c.a) for c in marker.colors[:n]])
+    else:
+        c = marker.color
+        rgba = np.tile([c.r, c.g, c.b, c.a], (n, 1))
+    colors = np.round(np.clip(rgba, 0, 1) * 255).astype(np.uint8)
+    mesh = rr.Mesh3D(vertex_positions=pts[:n],
+                     triangle_indices=np.arange(n, dtype=np.uint32).reshape(-1, 3),
+                     vertex_colors=colors)
+    return mesh, pts[:n].tobytes() + colors.tobytes()
+
+
+def show_recording(path, spawn: bool = False, save: str | None = None) -> Path | None:
+    """Logs an MCAP rollout recorded from the simulator bridge's topics to Rerun.
+
+    Topics by their last part (any namespace; recording.read_recording decodes them):
+    markers (MarkerArray, a TRIANGLE_LIST per object) -> rollout/<name>/<object> Mesh3D;
+    points [node, (x, y)] and edges [edge, (src, dst, dx, dy)] -> rollout/<name>/graph;
+    step (sim_step JSON) -> reward and episode return; actions [actuator] -> actions.
+    <name> is robot_<robot_id> of the file's metadata (else the file's stem). Timelines:
+    "sim_time" = the message's log time (simulated time), "step" = the step JSON's t.
+
+    Writes ``save`` (an .rrd), streams to a spawned viewer with ``spawn``; with neither it
+    writes <path without .mcap>.rrd. Returns the .rrd written, or None.
+    """
+    from .nodes.views import from_matrix
+    from .recording import read_recording, recording_metadata
+    path = Path(path)
+    messages = read_recording(path)
+    meta = recording_metadata(path)
+    if save is None and not spawn:
+        save = path.with_suffix(".rrd")
+    rrd = None if save is None else Path(save)
+    rid = str(uuid.uuid5(uuid.NAMESPACE_URL, path.resolve().as_uri()))
+    rec = _open_stream(rid, "spawn" if spawn else "save", rrd, None)
+    name = f"robot_{meta['robot_id']}" if meta.get("robot_id") else path.stem
+    root = f"rollout/{name}"
+    try:
+        rec.send_recording_name(path.name)
+        rec.send_property("codesign_ros", rr.AnyValues(**meta))
+        rec.send_blueprint(_blueprint(None, f"{root}/robot"), make_active=True,
+                           make_default=True)
+        steps: dict[int, int] = {}
+        for m in messages:
+            if m.topic.rsplit("/", 1)[-1] == "step":
+                steps[m.log_time_ns] = int(json.loads(m.message.data).get("t", 0))
+        points: np.ndarray | None = None
+        drawn: dict[str, bytes] = {}           # the bridge re-sends the fixed ground each step
+        for m in messages:
+            leaf = m.topic.rsplit("/", 1)[-1]
+            rec.reset_time()
+            rec.set_time("sim_time", duration=np.timedelta64(m.log_time_ns, "ns"))
+            if m.log_time_ns in steps:
+                rec.set_time("step", sequence=steps[m.log_time_ns])
+            if leaf == "markers":
+                for marker in m.message.markers:
+                    entity = f"{root}/{marker.ns or marker.id}"
+                    mesh, key = _marker_mesh(marker)
+                    if mesh is not None and drawn.get(entity) != key:
+                        rec.log(entity, mesh)
+                        drawn[entity] = key
+            elif leaf == "points":
+                points = from_matrix(m.message)
+                rec.log(f"{root}/points", rr.Points3D(
+                    np.c_[points, np.full(len(points), _Z_LINES)], radii=0.004,
+                    colors=(40, 40, 40)))
+            elif leaf == "edges" and points is not None:
+                edges = from_matrix(m.message)
+                src, dst = edges[:, 0].astype(int), edges[:, 1].astype(int)
+                ok = (src < len(points)) & (dst < len(points))
+                strips = np.full((int(ok.sum()), 2, 3), _Z_LINES, dtype=np.float32)
+                strips[:, 0, :2], strips[:, 1, :2] = points[src[ok]], points[dst[ok]]
+                rec.log(f"{root}/graph", rr.LineStrips3D(strips, radii=0.002,
+                                                         colors=(60, 60, 60)))
+            elif leaf == "step":
+                data = json.loads(m.message.data)
+                rec.log(f"{root}/reward", rr.Scalars(float(data.get("reward", 0.0))))
+                rec.log(f"{root}/return", rr.Scalars(float(data.get("episode_return", 0.0))))
+            elif leaf == "actions":
+                rec.log(f"{root}/actions", rr.Scalars(from_matrix(m.message).ravel()))
+        rec.flush(timeout_sec=60.0)
+    finally:
+        rec.disconnect()
+    return rrd

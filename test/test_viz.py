@@ -1,0 +1,249 @@
+"""Rerun views (viz.py): .rrd files that Rerun's own CLI verifies, with the entities we promise,
+from a run's generations, a GAT rollout and a recording of the simulator bridge's topics."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+from std_msgs.msg import String
+
+from codesign_ros import viz
+from codesign_ros.config import load_config
+from codesign_ros.envs import EDGE_SCALE, RobotEnv
+from codesign_ros.evolution import run_codesign
+from codesign_ros.morphology import body_from_hash
+from codesign_ros.nodes.views import SceneMarkers, matrix
+from codesign_ros.policies import make_actor_critic
+from codesign_ros.recording import RolloutRecorder
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "config" / "smoke.yaml"
+RERUN = Path(sys.executable).parent / "rerun"
+ROLLOUT_STEPS = 12
+
+
+def _entities(rrd: Path) -> dict[str, dict]:
+    """entity path -> {"timelines": set, "rows": int, "static": bool} of a .rrd file."""
+    out: dict[str, dict] = {}
+    for chunk in RrdReader(rrd).stream().to_chunks():
+        e = out.setdefault(chunk.entity_path, {"timelines": set(), "rows": 0, "static": False})
+        e["timelines"].update(chunk.timeline_names)
+        e["rows"] += chunk.num_rows
+        e["static"] |= chunk.is_static
+    return out
+
+
+def _verify(rrd: Path) -> None:
+    proc = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("viz") / "run"
+    run_codesign(load_config(SMOKE, task="Walker-v0", method="gat-local"), out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def saved_run(run_dir) -> tuple[Path, list[dict], float]:
+    """run.rrd of the run's generations and a short rollout of its best robot."""
+    with viz.RunViz(run_dir, "save") as v:
+        assert v.sync() == len((run_dir / "generations.jsonl").read_text().splitlines())
+        assert v.sync() == 0  # nothing new: each generation is logged once
+        ret = v.log_best_rollout(max_steps=ROLLOUT_STEPS)
+    reports = [json.loads(line) for line in (run_dir / "generations.jsonl").open()]
+    return run_dir / "run.rrd", reports, ret
+
+
+def test_a_saved_run_passes_rerun_rrd_verify(saved_run):
+    _verify(saved_run[0])
+
+
+def test_fitness_is_logged_per_method_on_the_generation_timeline(saved_run):
+    rrd, reports, _ = saved_run
+    entities = _entities(rrd)
+    for key in ("best", "mean"):
+        series = entities[f"/fitness/gat-local/{key}"]
+        assert "generation" in series["timelines"]
+        assert series["static"]  # its SeriesLines style
+        assert series["rows"] == len(reports) + 1
+
+
+def test_the_population_is_drawn_rank_by_rank_each_generation(saved_run):
+    rrd, reports, _ = saved_run
+    entities = _entities(rrd)
+    size = len(reports[0]["robots"])
+    for k in range(size):
+        for part in ("voxels", "frame"):
+            e = entities[f"/population/rank_{k:02d}/{part}"]
+            assert "generation" in e["timelines"] and e["rows"] == len(reports)
+    assert f"/population/rank_{size:02d}/voxels" not in entities
+
+
+def test_a_gat_rollout_is_drawn_step_by_step_with_its_attention(saved_run):
+    rrd, _, ret = saved_run
+    entities = _entities(rrd)
+    assert np.isfinite(ret)
+    robot = entities["/rollout/best/robot"]
+    assert {"step", "sim_time"} <= robot["timelines"]
+    assert robot["rows"] == ROLLOUT_STEPS + 1  # the reset state, then every step
+    assert entities["/rollout/best/ground"]["rows"] == 1  # fixed: drawn once
+    attention = entities["/rollout/best/attention"]
+    assert {"step", "sim_time"} <= attention["timelines"]
+    assert attention["rows"] == ROLLOUT_STEPS  # the observation each action was chosen from
+    assert entities["/rollout/best/return"]["rows"] == ROLLOUT_STEPS
+    assert not any("generation" in e["timelines"] for p, e in entities.items()
+                   if p.startswith("/rollout/"))
+
+
+def test_the_run_command_saves_its_generations_and_the_best_robot(tmp_path):
+    from codesign_ros.cli import main
+    args = ["run", "--config", str(SMOKE), "--task", "Walker-v0", "--out"]
+    assert main([*args, str(tmp_path / "off"), "--rerun", "off"]) == 0
+    assert not (tmp_path / "off" / "run.rrd").exists()
+    assert main([*args, str(tmp_path / "save")]) == 0  # save is the default
+    rrd = tmp_path / "save" / "run.rrd"
+    _verify(rrd)
+    entities = _entities(rrd)
+    assert "/fitness/gat-local/best" in entities and "/population/rank_00/voxels" in entities
+    assert entities["/rollout/best/robot"]["rows"] > 1
+
+
+def test_the_manager_logs_a_resumed_runs_generations(run_dir, tmp_path, system):
+    folder = tmp_path / "run"
+    shutil.copytree(run_dir, folder, ignore=shutil.ignore_patterns("run.rrd"))
+    proc = system.start("manager", "evolution_manager", f"output_dir:={folder}",
+                        f"config:={SMOKE}", "task:=Walker-v0", "method:=gat-local")
+    assert proc.wait(timeout=60) == 0, system.log("manager")
+    _verify(folder / "run.rrd")
+    reports = (folder / "generations.jsonl").read_text().splitlines()
+    assert _entities(folder / "run.rrd")["/fitness/gat-local/best"]["rows"] == len(reports) + 1
+
+
+def test_an_mlp_rollout_has_no_attention(tmp_path):
+    model = make_actor_critic("mlp", body_from_hash("3x3:333222111"), "Walker-v0", seed=0)
+    with viz.RunViz(tmp_path, "save") as v:
+        v.log_rollout(model, name="mlp", max_steps=3)
+    entities = _entities(tmp_path / "run.rrd")
+    assert "/rollout/mlp/robot" in entities and "/rollout/mlp/attention" not in entities
+
+
+def test_attention_half_edges_start_at_the_target_and_uniform_attention_is_one_colour():
+    # a path 0 - 1 - 2: node 1 has two in-neighbours, nodes 0 and 2 one each
+    pos = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    edges = np.array([[0, 1, 1, 2], [1, 0, 2, 1]])  # (source, target)
+    uniform = 1.0 / (np.bincount(edges[1], minlength=3)[edges[1]] + 1)
+    lines = viz.attention_lines(pos, edges, uniform, voxel=0.1)
+    strips = np.asarray(lines.strips.as_arrow_array().to_pylist(), dtype=np.float64)
+    np.testing.assert_allclose(strips[:, 0, :2], pos[edges[1]])
+    np.testing.assert_allclose(strips[:, 1, :2], pos[edges[1]] + 0.45 * (pos[edges[0]] -
+                                                                         pos[edges[1]]))
+    colors = lines.colors.as_arrow_array().to_pylist()
+    assert len(set(colors)) == 1
+
+
+def test_off_writes_nothing_and_modes_are_checked(tmp_path):
+    with viz.RunViz(tmp_path, "off") as v:
+        v.log_generation({"generation": 0}, "Walker-v0", "gat-local")
+        assert v.sync() == 0 and v.path is None
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match="save"):
+        viz.RunViz(tmp_path, "show")
+    assert viz.parse_mode("rerun+http://10.0.0.2:9876/proxy") == \
+        ("connect", "rerun+http://10.0.0.2:9876/proxy")
+    with pytest.raises(ValueError, match="viewer URL"):
+        viz.parse_mode("http://x")
+
+
+def test_opening_a_view_opts_out_of_rerun_analytics(tmp_path):
+    # a fresh user (config home) in a fresh process: disable_analytics runs once per process
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"))
+    code = ("import sys; from codesign_ros.viz import RunViz; "
+            "RunViz(sys.argv[1], 'save').close()")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], env=env, check=True,
+                   timeout=120)
+    config = json.loads((tmp_path / "config" / "rerun" / "analytics.json").read_text())
+    assert config["analytics_enabled"] is False
+
+
+# --- recordings of the simulator bridge ----------------------------------------------------
+
+NS = "/codesign/sim/test/"
+STEPS = 8
+DT = viz.SIM_DT
+
+
+@pytest.fixture(scope="module")
+def bridge_mcap(tmp_path_factory) -> Path:
+    """A rollout recorded as the bridge publishes it (simulator_bridge._show): markers,
+    points, edges, node features and the step JSON per step, at log time = t * SIM_DT."""
+    path = tmp_path_factory.mktemp("mcap") / "gen0002-robot0007.mcap"
+    env = RobotEnv("Walker-v0", body_from_hash("3x3:333222111"))
+    markers = SceneMarkers()
+    flat, ret = env.reset(0), 0.0
+    meta = {"task": "Walker-v0", "method": "gat-local", "robot_id": "7", "generation": "2"}
+    with RolloutRecorder(path, meta) as rec:
+        for t in range(STEPS):
+            stamp = t * DT
+            feats = env.graph_obs(flat)
+            src, dst = env.graph.edge_index
+            d = env.graph.edge_features(feats[:, :2]) * EDGE_SCALE
+            rec.write(NS + "markers", markers(env.scene(), stamp), stamp)
+            rec.write(NS + "points", matrix(env.point_positions(), ("node", "xy")), stamp)
+            rec.write(NS + "edges", matrix(np.stack([src, dst, d[:, 0], d[:, 1]], axis=1),
+                                           ("edge", "src_dst_dx_dy")), stamp)
+            rec.write(NS + "node_features", matrix(feats, ("node", "feature")), stamp)
+            flat, reward, _, _ = env.step(np.zeros(env.num_actuators))
+            ret += reward
+            rec.write(NS + "step", String(data=json.dumps(
+                {"schema": "codesign_ros/sim_step/1", "t": t, "reward": reward,
+                 "terminated": False, "truncated": False, "episode_return": ret})), stamp)
+    env.close()
+    return path
+
+
+def test_our_mcap_files_pass_rerun_mcap_check(bridge_mcap):
+    helps = subprocess.run([str(RERUN), "mcap", "--help"], capture_output=True, text=True,
+                           timeout=60)
+    if helps.returncode != 0 or "check" not in helps.stdout:
+        pytest.skip(f"this rerun ({RERUN}) has no `rerun mcap check`")
+    proc = subprocess.run([str(RERUN), "mcap", "check", "--full", str(bridge_mcap)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "markers" in proc.stdout and "ok" in proc.stdout
+
+
+def test_a_bridge_recording_becomes_a_verified_rrd_voxel_by_voxel(bridge_mcap, tmp_path):
+    out = viz.show_recording(bridge_mcap, save=str(tmp_path / "rollout.rrd"))
+    assert out == tmp_path / "rollout.rrd"
+    _verify(out)
+    entities = _entities(out)
+    root = "/rollout/robot_7"
+    robot = entities[f"{root}/robot"]
+    assert {"sim_time", "step"} <= robot["timelines"] and robot["rows"] == STEPS
+    assert entities[f"{root}/ground"]["rows"] == 1  # re-sent each step, drawn once
+    for leaf in ("graph", "points", "reward", "return"):
+        assert entities[f"{root}/{leaf}"]["rows"] == STEPS
+    assert "/__properties/codesign_ros" in entities  # the recording's metadata
+    # without save or spawn the .rrd goes next to the recording
+    assert viz.show_recording(bridge_mcap) == bridge_mcap.with_suffix(".rrd")
+
+
+def test_marker_colours_are_the_material_colours(bridge_mcap):
+    from codesign_ros.recording import read_recording
+    first = next(m for m in read_recording(bridge_mcap) if m.topic.endswith("markers"))
+    robot = next(m for m in first.message.markers if m.ns == "robot")
+    mesh, _ = viz._marker_mesh(robot)
+    colors = np.array(mesh.vertex_colors.as_arrow_array().to_pylist(), dtype=np.uint32)
+    rgba = viz.material_colors(np.repeat([3, 3, 3, 2, 2, 2, 1, 1, 1], 6)).astype(np.uint32)
+    packed = (rgba[:, 0] << 24) | (rgba[:, 1] << 16) | (rgba[:, 2] << 8) | rgba[:, 3]  # 0xRRGGBBAA
+    np.testing.assert_array_equal(colors, packed)
