@@ -29,6 +29,7 @@ setup(
             "evolution_manager = codesign_ros.nodes.evolution_manager:main",
             "trainer_worker = codesign_ros.nodes.trainer_worker:main",
             "simulator_bridge = codesign_ros.nodes.simulator_bridge:main",
+            "replay = codesign_ros.nodes.replay:main",
         ],
     },
 )

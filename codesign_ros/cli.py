@@ -1,7 +1,8 @@
 """Command line.
 
-    python -m codesign_ros run --task T --method M --config C --out DIR
+    python -m codesign_ros run --task T --method M --config C --out DIR [--rerun MODE]
     python -m codesign_ros plot RUN_DIR... --out FIG [--gallery GALLERY]
+    python -m codesign_ros replay FILE.mcap [--rate R] [--loop] [--start S] [--rerun] ...
 """
 from __future__ import annotations
 
@@ -14,12 +15,22 @@ from .config import ConfigError, load_config
 
 def _run(args) -> int:
     from .evolution import default_out_dir, run_codesign
+    from .viz import RunViz
     config = load_config(args.config, task=args.task, method=args.method, seed=args.seed)
     out = args.out or default_out_dir(config)
     print(f"co-design: {config.task} / {config.method}, seed {config.seed}, "
           f"{config.budget} robots, population {config.population_size}, "
           f"{config.ppo.num_updates} PPO updates per robot -> {out}", flush=True)
-    summary = run_codesign(config, out, progress=lambda m: print(m, flush=True))
+    with RunViz(out, args.rerun, args.rerun_url) as viz:
+        def progress(message: str) -> None:
+            print(message, flush=True)
+            viz.sync()  # logs the generations finished since the last message
+
+        summary = run_codesign(config, out, progress=progress)
+        viz.sync()
+        if viz.path is not None:
+            viz.log_best_rollout()
+            print(f"rerun: wrote {viz.path} (the best robot's rollout at the end)", flush=True)
     print(json.dumps({k: summary[k] for k in ("task", "method", "seed", "generations",
                                               "robots_trained", "best_fitness")}))
     return 0
@@ -43,6 +54,13 @@ def _plot(args) -> int:
     return 0
 
 
+def _replay(args) -> int:
+    # main() hands `replay` to the node's own parser (it also takes --ros-args); this is for
+    # callers of build_parser() alone
+    from .nodes.replay import run
+    return run(["codesign_ros replay", *args.replay_argv])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m codesign_ros",
                                      description="Co-design of soft voxel robots in EvoGym.")
@@ -54,6 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="run seed (overrides the config)")
     run.add_argument("--out", help="output folder; an existing run resumes "
                                     "(default runs/<task>-<method>-seed<seed>)")
+    run.add_argument("--rerun", choices=("off", "save", "spawn", "connect"), default="save",
+                     help="Rerun view of the run: save writes OUT/run.rrd (default); spawn also "
+                          "starts a viewer, connect also streams to --rerun-url; off: none")
+    run.add_argument("--rerun-url", help="viewer for --rerun connect "
+                                         "(default rerun+http://127.0.0.1:9876/proxy)")
     run.set_defaults(func=_run)
     plot = sub.add_parser("plot", help="figures of run folders: best fitness per generation "
                                        "(mean +- std per method) and a gallery of best bodies")
@@ -62,10 +85,19 @@ def build_parser() -> argparse.ArgumentParser:
                       help="curves figure: writes OUT.png and OUT.svg")
     plot.add_argument("--gallery", help="also the best body of each run: GALLERY.png and .svg")
     plot.set_defaults(func=_plot)
+    replay = sub.add_parser("replay", add_help=False,
+                            help="play a rollout recording (MCAP) back on its ROS 2 topics, or "
+                                 "show it in Rerun (replay --help: its options)")
+    replay.add_argument("replay_argv", nargs=argparse.REMAINDER)
+    replay.set_defaults(func=_replay)
     return parser
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["replay"]:
+        from .nodes.replay import run
+        return run(["python -m codesign_ros replay", *argv[1:]])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

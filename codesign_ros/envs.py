@@ -27,6 +27,11 @@ from .graph import VOXEL_SIZE, BodyGraph, build_graph, object_voxels
 from .morphology import check_body
 
 PAPER_TASKS = ("Pusher-v1", "Thrower-v0", "Carrier-v1", "Catcher-v0")
+# Simulated seconds per env step. EvoGym's Sim::step() runs physics_updates_per_step = 30
+# substeps (simulator_cpp/SimulatorCPP/Sim.cpp), each one RK4 step of dt = 0.0001
+# (Environment.cpp), in the simulator's units (gravity 110 voxel lengths / s^2,
+# PhysicsEngine.h). EvoGym's Python API exposes no dt; this is its integrator's own time.
+SIM_DT = 30 * 0.0001
 ACTION_MODES = ("centered", "raw")
 ACTION_LOW, ACTION_HIGH = 0.6, 1.6
 

@@ -240,15 +240,20 @@ class RolloutRecorder:
 
     def write(self, topic: str, msg, sim_time_s: float) -> None:
         """Records `msg` (an rclpy message) on `topic` at simulated time `sim_time_s` (s, >= 0)."""
+        self.write_serialized(topic, type(msg), serialize_message(msg), sim_time_s)
+
+    def write_serialized(self, topic: str, cls: type, data: bytes, sim_time_s: float) -> None:
+        """Records a message of type `cls` already serialized to CDR (what `serialize_message`
+        gives and a publisher sends), so a message published and recorded is serialized once."""
         if self._closed:
             raise RecordingError(f"{self.path}: write after close")
         if not (sim_time_s >= 0.0 and math.isfinite(sim_time_s)):
             raise ValueError(f"sim_time_s must be finite and >= 0, got {sim_time_s}")
-        channel_id = self._channel(topic, type(msg))
+        channel_id = self._channel(topic, cls)
         stamp = round(sim_time_s * 1e9)
         sequence = self._sequence[channel_id] = self._sequence[channel_id] + 1
         self._writer.add_message(channel_id=channel_id, log_time=stamp, publish_time=stamp,
-                                 data=serialize_message(msg), sequence=sequence)
+                                 data=data, sequence=sequence)
         # A chunk that just filled went to the file in one write; push out the small index
         # records after it too, so the chunk is complete on disk if we die now.
         self._file.flush()

@@ -45,6 +45,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 import torch
 
+from .envs import SIM_DT
 from .morphology import EMPTY, body_from_hash
 from .plots import METHOD_COLORS, METHOD_LABELS
 
@@ -52,9 +53,6 @@ MODES = ("off", "save", "spawn", "connect")
 URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 APPLICATION_ID = "codesign_ros"
 RRD_NAME = "run.rrd"
-# Simulated seconds per env step: EvoGym's Sim::step() runs 30 substeps of dt = 1e-4 (its C++
-# integrator's time; its Python API exposes none). The simulator bridge stamps steps the same.
-SIM_DT = 30 * 0.0001
 FIXED = 5                      # EvoGym's material of fixed objects (the ground), as views.py
 _SPAWN_PORT = 9876
 _VIRIDIS = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98),

@@ -24,7 +24,8 @@ TINY = PPOConfig(num_steps=32, num_envs=2, num_updates=2, eval_interval=1, num_m
 
 @pytest.fixture
 def bridge(system):
-    system.start("bridge", "simulator_bridge", "bridge_name:=sim1", "publish_period_s:=0.05")
+    system.start("bridge", "simulator_bridge", "bridge_name:=sim1", "publish_period_s:=0.05",
+                 "record:=false")
     system.wait_log("bridge", "ready on /codesign/sim/sim1/requests", timeout=60)
     return system
 
@@ -138,7 +139,7 @@ def test_worker_reports_a_missing_bridge_and_gives_the_job_back(system, tmp_path
     system.wait_log("worker", "no simulator bridge 'absent'", timeout=90)
     system.wait_log("manager", "gave job", timeout=30)
     # the bridge comes up late: the same worker then trains every robot through it
-    system.start("bridge", "simulator_bridge", "bridge_name:=absent")
+    system.start("bridge", "simulator_bridge", "bridge_name:=absent", "record:=false")
     assert system.procs["manager"].wait(timeout=300) == 0, system.log("manager")
     assert "run finished: 3 robots trained" in system.log("manager")
 
@@ -155,7 +156,7 @@ def test_system_with_bridges_reproduces_the_single_process_run(system, tmp_path)
     out = tmp_path / "distributed"
     for b in ("sim1", "sim2"):
         system.start(b, "simulator_bridge", f"bridge_name:={b}", "evaluate_best:=" +
-                     ("true" if b == "sim1" else "false"))
+                     ("true" if b == "sim1" else "false"), f"record_dir:={tmp_path / 'rec'}")
     manager = system.start("manager", "evolution_manager", "config:=config/smoke.yaml",
                            f"output_dir:={out}")
     system.start("w1", "trainer_worker", "worker_name:=w1", "simulator_bridges:=sim1")
@@ -168,3 +169,5 @@ def test_system_with_bridges_reproduces_the_single_process_run(system, tmp_path)
     system.wait_log("sim1", f"evaluated robot {best}:", timeout=60)
     assert "session" in system.log("sim2") and "evaluated robot" not in system.log("sim2")
     assert generations >= 2
+    # one recording per generation's best robot
+    assert len(list((tmp_path / "rec").glob("gen*-robot*.mcap"))) == generations

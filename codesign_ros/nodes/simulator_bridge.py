@@ -10,6 +10,7 @@ Topics (``NS`` = /codesign/sim/<bridge_name>):
   NS/points        std_msgs/Float32MultiArray [node, (x, y)] point-mass world positions
   NS/step          std_msgs/String  sim_step JSON: reward, done, return of the shown step
   NS/markers       visualization_msgs/MarkerArray, the scene voxel by voxel
+  NS/actions       std_msgs/Float32MultiArray [actuator] the targets the simulator got (0.6-1.6)
   NS/evaluate      std_msgs/UInt8MultiArray  in: a robot's weights; the bridge plays it once
   /codesign/best_robot   in: the manager's best robot of each generation (evaluated by default)
   /codesign/evaluations  std_msgs/String evaluation JSON, one per evaluated robot
@@ -19,22 +20,35 @@ with one message per batched step, and closes it; the answer to every request is
 trainer that missed an answer asks again with the same seq and gets the same reply. The shown
 graph observation is the latest session's first environment (every ``publish_period_s``), or
 every step of an evaluation.
+
+Every evaluation is recorded (``record``, ``record_dir``) to one MCAP file,
+``gen0003-robot0017.mcap``: each step's markers, points, node features, edges, actions and step
+JSON on the topics above, at log time = simulated time (step t at t * SIM_DT), with the robot's
+run metadata (task, method, robot_id, parent, body, generation, fitness, seed, ...) in the
+file's metadata record. Training sessions are never recorded. An evaluation's messages are
+stamped with its simulated time, live and recorded alike, so the file holds exactly what was
+published; ``replay`` plays it back.
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from .. import weights
-from ..envs import EDGE_SCALE
+from ..envs import EDGE_SCALE, SIM_DT, action_to_sim
 from ..morphology import body_from_hash
+from ..recording import RecordingError, RolloutRecorder
 from ..simulation import EnvSpec, LocalEnvs
 from ..wire import (
     DEFAULT_MAX_BLOB,
@@ -55,7 +69,13 @@ PARAMETERS = {
     "evaluate_best": (True, "play the best robot of every generation (/codesign/best_robot)"),
     "eval_seed": (-1, "seed of evaluation episodes; -1: the robot's own (its training eval)"),
     "max_blob_bytes": (DEFAULT_MAX_BLOB, "largest request or weight blob accepted"),
+    "record": (True, "record every evaluation rollout to an MCAP file in record_dir "
+                     "(training sessions are never recorded)"),
+    "record_dir": ("recordings", "folder of the evaluation recordings "
+                                 "(gen<G>-robot<R>.mcap); a relative path is taken from the "
+                                 "bridge's working directory; created when first needed"),
 }
+
 
 
 @dataclass
@@ -77,6 +97,7 @@ class Evaluation:
     seed: int
     t: int = 0
     total: float = 0.0
+    recorder: RolloutRecorder | None = None
 
 
 class SimulatorBridge(Node):
@@ -84,12 +105,18 @@ class SimulatorBridge(Node):
         super().__init__("simulator_bridge")
         p = declare(self, PARAMETERS)
         self.finished, self.exit_code = False, 0
+        torch.set_num_threads(1)  # one robot's forward pass: threads only add overhead
         self.name = p["bridge_name"]
         self.max_sessions = int(p["max_sessions"])
         self.session_timeout = float(p["session_timeout_s"])
         self.publish_period = float(p["publish_period_s"])
         self.eval_seed = int(p["eval_seed"])
         self.max_blob = int(p["max_blob_bytes"])
+        self.record = bool(p["record"])
+        self.record_dir = Path(p["record_dir"])
+        if self.record and not str(p["record_dir"]).strip():
+            raise ValueError("record_dir is empty; give a folder, or record:=false to turn "
+                             "recording off")
         if not self.name or not self.name.replace("_", "").isalnum():
             raise ValueError(f"bridge_name must be letters, digits and _, got {self.name!r}")
         self.sessions: dict[str, Session] = {}
@@ -99,11 +126,12 @@ class SimulatorBridge(Node):
         self.last_shown = 0.0
         topic = lambda leaf: sim_topic(self.name, leaf)  # noqa: E731
         self.pub_reply = self.create_publisher(UInt8MultiArray, topic("replies"), RELIABLE)
-        self.pub_nodes = self.create_publisher(Float32MultiArray, topic("node_features"), 10)
-        self.pub_edges = self.create_publisher(Float32MultiArray, topic("edges"), 10)
-        self.pub_points = self.create_publisher(Float32MultiArray, topic("points"), 10)
-        self.pub_step = self.create_publisher(String, topic("step"), 10)
-        self.pub_markers = self.create_publisher(MarkerArray, topic("markers"), 10)
+        shown_types = {"markers": MarkerArray, "points": Float32MultiArray,
+                       "node_features": Float32MultiArray, "edges": Float32MultiArray,
+                       "actions": Float32MultiArray, "step": String}
+        self.topics = {leaf: topic(leaf) for leaf in shown_types}
+        self.pubs = {leaf: self.create_publisher(cls, topic(leaf), 10)
+                     for leaf, cls in shown_types.items()}
         self.pub_eval = self.create_publisher(String, EVALUATIONS, LATCHED)
         self.create_subscription(UInt8MultiArray, topic("requests"), self.on_request, RELIABLE)
         self.create_subscription(UInt8MultiArray, topic("evaluate"), self.on_evaluate, RELIABLE)
@@ -112,7 +140,9 @@ class SimulatorBridge(Node):
         self.create_timer(5.0, self.on_expire)
         self.eval_timer = self.create_timer(0.001, self.on_eval_step)
         self.eval_timer.cancel()
-        self.get_logger().info(f"simulator bridge {self.name} ready on {topic('requests')}")
+        self.get_logger().info(
+            f"simulator bridge {self.name} ready on {topic('requests')}; evaluations "
+            + (f"recorded to {self.record_dir.resolve()}" if self.record else "not recorded"))
 
     # ---- remote sessions ---------------------------------------------------------------------
     def on_request(self, msg: UInt8MultiArray) -> None:
@@ -178,7 +208,7 @@ class SimulatorBridge(Node):
             raise ValueError("step before reset")
         step = envs.step(actions)
         session.returns += step.rewards
-        self._show_training(sid, session, step)
+        self._show_training(sid, session, step, actions[0])
         session.returns[step.terminated | step.truncated] = 0.0
         return {}, {"obs": step.obs, "rewards": step.rewards,
                     "terminated": step.terminated.astype(np.uint8),
@@ -196,31 +226,42 @@ class SimulatorBridge(Node):
             self.sessions.pop(sid).envs.close()
 
     # ---- what users see ----------------------------------------------------------------------
-    def _show_training(self, sid: str, session: Session, step) -> None:
+    def _show_training(self, sid: str, session: Session, step, u: np.ndarray) -> None:
         if self.publish_period <= 0 or self.current is not None:
             return
         now = time.monotonic()
         if now - self.last_shown < self.publish_period:
             return
         self.last_shown = now
-        self._show(sid, session.robot_id, session.envs, float(step.rewards[0]),
-                   bool(step.terminated[0]), bool(step.truncated[0]), float(session.returns[0]))
+        envs = session.envs
+        self._show(sid, session.robot_id, envs, action_to_sim(u, envs.spec.action_mode),
+                   float(step.rewards[0]), bool(step.terminated[0]), bool(step.truncated[0]),
+                   float(session.returns[0]), self.get_clock().now().nanoseconds * 1e-9)
 
-    def _show(self, sid, robot_id, envs: LocalEnvs, reward, terminated, truncated, ret) -> None:
+    def _show(self, sid, robot_id, envs: LocalEnvs, actions: np.ndarray, reward, terminated,
+              truncated, ret, stamp_s: float) -> dict:
+        """Publishes the first env's state; returns {leaf: (type, CDR bytes)} it published."""
         env = envs.envs[0]
         feats = env.graph_obs(envs.flats[0])
         src, dst = env.graph.edge_index
         d = env.graph.edge_features(feats[:, :2]) * EDGE_SCALE
         edges = np.stack([src, dst, d[:, 0], d[:, 1]], axis=1)
-        self.pub_nodes.publish(matrix(feats, ("node", "feature")))
-        self.pub_edges.publish(matrix(edges, ("edge", "src_dst_dx_dy")))
-        self.pub_points.publish(matrix(env.point_positions(), ("node", "xy")))
-        now = self.get_clock().now().nanoseconds * 1e-9
-        self.pub_markers.publish(self.markers(env.scene(), now))
-        self.pub_step.publish(String(data=encode_json("sim_step", {
-            "schema": "codesign_ros/sim_step/1", "bridge": self.name, "session": sid,
-            "robot_id": robot_id, "t": env._t, "reward": reward, "terminated": terminated,
-            "truncated": truncated, "episode_return": ret})))
+        shown = {
+            "markers": self.markers(env.scene(), stamp_s),
+            "points": matrix(env.point_positions(), ("node", "xy")),
+            "node_features": matrix(feats, ("node", "feature")),
+            "edges": matrix(edges, ("edge", "src_dst_dx_dy")),
+            "actions": matrix(actions, ("actuator",)),
+            "step": String(data=encode_json("sim_step", {
+                "schema": "codesign_ros/sim_step/1", "bridge": self.name, "session": sid,
+                "robot_id": robot_id, "t": env._t, "reward": reward, "terminated": terminated,
+                "truncated": truncated, "episode_return": ret})),
+        }
+        # serialized once: the same bytes go to the subscribers and into a recording
+        shown = {leaf: (type(msg), serialize_message(msg)) for leaf, msg in shown.items()}
+        for leaf, (_, data) in shown.items():
+            self.pubs[leaf].publish(data)
+        return shown
 
     # ---- evaluations -------------------------------------------------------------------------
     def on_evaluate(self, msg: UInt8MultiArray) -> None:
@@ -247,6 +288,8 @@ class SimulatorBridge(Node):
                 self.current = Evaluation(model.eval(), meta, envs, envs.reset([seed]), seed)
             except (ValueError, KeyError, RuntimeError) as exc:
                 self.get_logger().error(f"cannot evaluate robot {meta.get('robot_id')}: {exc}")
+        if self.current is not None and self.record:
+            self.current.recorder = self._start_recording(self.current)
         if self.current is not None:
             self.eval_timer.reset()
         else:
@@ -258,14 +301,19 @@ class SimulatorBridge(Node):
             self.eval_timer.cancel()
             return
         with torch.inference_mode():
-            mean = ev.model.actor(torch.from_numpy(ev.obs))
-        step = ev.envs.step(mean.numpy())
+            mean = ev.model.actor(torch.from_numpy(ev.obs)).numpy()
+        step = ev.envs.step(mean)
         ev.obs, ev.t = step.obs, ev.t + 1
         ev.total += float(step.rewards[0])
         done = bool(step.terminated[0] or step.truncated[0])
         robot_id = _int_or_none(ev.meta.get("robot_id"))
-        self._show(f"eval-{robot_id}", robot_id, ev.envs, float(step.rewards[0]),
-                   bool(step.terminated[0]), bool(step.truncated[0]), ev.total)
+        sim_time = ev.t * SIM_DT
+        shown = self._show(f"eval-{robot_id}", robot_id, ev.envs,
+                           action_to_sim(mean[0], ev.envs.spec.action_mode),
+                           float(step.rewards[0]), bool(step.terminated[0]),
+                           bool(step.truncated[0]), ev.total, sim_time)
+        if ev.recorder is not None:
+            self._record_step(ev, shown, sim_time)
         if not done:
             return
         fitness = ev.meta.get("fitness")
@@ -275,15 +323,87 @@ class SimulatorBridge(Node):
                   "fitness": None if fitness is None else float(fitness),
                   "return": ev.total, "steps": ev.t, "seed": ev.seed}
         self.pub_eval.publish(String(data=encode_json("evaluation", report)))
+        recorded = self._stop_recording(ev)
         self.get_logger().info(f"evaluated robot {robot_id}: return {ev.total:.3f} "
-                               f"in {ev.t} steps")
+                               f"in {ev.t} steps" + (f"; recorded to {recorded}" if recorded
+                                                     else ""))
         ev.envs.close()
         self._next_eval()
 
+    # ---- recording ---------------------------------------------------------------------------
+    def _start_recording(self, ev: Evaluation) -> RolloutRecorder | None:
+        """A recorder on a fresh file for ``ev``; None (and an error logged) if none can be made:
+        a failed recording never stops an evaluation."""
+        m = ev.meta
+        robot_id, generation = _int_or_none(m.get("robot_id")), _int_or_none(m.get("generation"))
+        stem = ("" if generation is None else f"gen{generation:04d}-") + \
+            ("robot-unknown" if robot_id is None else f"robot{robot_id:04d}")
+        metadata = {k: str(m.get(k, "")) for k in ("task", "method", "robot_id", "parent",
+                                                    "body", "generation", "fitness", "run_seed",
+                                                    "eval_seed", "action_mode")}
+        metadata.update(seed=str(ev.seed), bridge=self.name, obs_kind=ev.model.obs_kind,
+                        sim_dt_s=repr(SIM_DT))
+        path = None
+        try:
+            self.record_dir.mkdir(parents=True, exist_ok=True)
+            path = _claim(self.record_dir, stem)
+            return RolloutRecorder(path, metadata)
+        except (OSError, RecordingError) as exc:
+            if path is not None:  # no empty or headless file left behind (a full disk)
+                with contextlib.suppress(OSError):
+                    path.unlink()
+            self.get_logger().error(f"cannot record robot {robot_id} in {self.record_dir}: "
+                                    f"{exc}; evaluating it without a recording")
+            return None
+
+    def _record_step(self, ev: Evaluation, shown: dict, sim_time: float) -> None:
+        try:
+            for leaf, (cls, data) in shown.items():
+                ev.recorder.write_serialized(self.topics[leaf], cls, data, sim_time)
+        except (OSError, RecordingError, ValueError, TypeError) as exc:
+            self.get_logger().error(f"recording {ev.recorder.path} failed at step {ev.t}: "
+                                    f"{exc}; the evaluation goes on unrecorded")
+            with contextlib.suppress(Exception):
+                ev.recorder.close()
+            ev.recorder = None
+
+    def _stop_recording(self, ev: Evaluation) -> Path | None:
+        rec, ev.recorder = ev.recorder, None
+        if rec is None:
+            return None
+        try:
+            rec.close()
+        except (OSError, RecordingError) as exc:
+            self.get_logger().error(f"cannot finish the recording {rec.path}: {exc}")
+            return None
+        return rec.path
+
     def close(self) -> None:
+        if self.current is not None:  # stopped mid-evaluation: keep a complete, shorter file
+            path = self._stop_recording(self.current)
+            if path is not None:
+                self.get_logger().warning(f"stopped during the evaluation of robot "
+                                          f"{self.current.meta.get('robot_id')}: {path} holds "
+                                          f"its first {self.current.t} steps")
+            self.current.envs.close()
+            self.current = None
         for session in self.sessions.values():
             session.envs.close()
         self.sessions.clear()
+
+
+def _claim(folder: Path, stem: str) -> Path:
+    """A new file folder/stem.mcap, or stem-2.mcap, ... if taken (a robot evaluated again, or
+    another bridge writing to the same folder); created exclusively, so no two writers share
+    one."""
+    for n in range(1, 10_000):
+        path = folder / (f"{stem}.mcap" if n == 1 else f"{stem}-{n}.mcap")
+        try:
+            os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+        except FileExistsError:
+            continue
+        return path
+    raise OSError(f"{folder}: {stem}.mcap and 9998 numbered variants all exist")
 
 
 def _int_or_none(value):

@@ -59,12 +59,30 @@ class SceneMarkers:
             fixed = bool(np.all(materials == FIXED))
             marker = self._fixed.get(name) if fixed else None
             if marker is None:
+                if fixed:  # never moves: neighbouring voxels of a row drawn as one quad
+                    polygons = merge_rows(polygons)
+                    materials = np.full(len(polygons), FIXED)
                 marker = _triangles(name, i, materials, polygons)
                 if fixed:
                     self._fixed[name] = marker
             marker.header.stamp = t
             out.markers.append(marker)
         return out
+
+
+def merge_rows(polygons: np.ndarray) -> np.ndarray:
+    """Axis-aligned voxel quads [V, 4, 2] (TL, TR, BR, BL) with each row's runs of touching
+    voxels merged into one quad; the area covered is the same."""
+    order = np.lexsort((polygons[:, 0, 0], np.round(polygons[:, 0, 1], 6)))
+    merged: list[np.ndarray] = []
+    for quad in polygons[order]:
+        last = merged[-1] if merged else None
+        if last is not None and abs(last[0, 1] - quad[0, 1]) < 1e-6 and \
+                abs(last[1, 0] - quad[0, 0]) < 1e-6:
+            last[1], last[2] = quad[1], quad[2]  # stretch the run's right edge
+        else:
+            merged.append(quad.copy())
+    return np.asarray(merged).reshape(-1, 4, 2)
 
 
 def _triangles(name: str, marker_id: int, materials: np.ndarray, polygons: np.ndarray) -> Marker:
