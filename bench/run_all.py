@@ -1,37 +1,66 @@
-"""Run every benchmark in bench/ and print one table of ratios (all measured in this run)."""
+"""Run every benchmark in bench/ and print one table of ratios (all measured in this run).
+
+    python bench/run_all.py [--updates 20]     (make bench)
+"""
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import platform
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+import bench_blob  # noqa: E402
+import bench_bridge  # noqa: E402
+import bench_bridge_recording  # noqa: E402
 import bench_gat  # noqa: E402
 import bench_ppo  # noqa: E402
+import bench_workers  # noqa: E402
 
 
 def main():
-    print(f"machine: {platform.node()}, {platform.machine()}, "
-          f"{len(__import__('os').sched_getaffinity(0))} cores available, Python "
-          f"{platform.python_version()}", flush=True)
-    gat = bench_gat.main()
-    ppo = bench_ppo.main(sys.argv[1:])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--updates", type=int, default=20, help="PPO updates of bench_ppo")
+    args = ap.parse_args()
+    print(f"machine: {platform.node()}, {platform.machine()}, {os.cpu_count()} cores "
+          f"({len(os.sched_getaffinity(0))} available), Python {platform.python_version()}",
+          flush=True)
+    results = {
+        "gat": bench_gat.main(),
+        "ppo": bench_ppo.main(["--updates", str(args.updates)]),
+        "bridge": bench_bridge.main([]),
+        "workers": bench_workers.main([]),
+        "recording": bench_bridge_recording.main([]),
+        "blob": bench_blob.main([]),
+    }
+    r = results
     rows = [
-        ("PPO wall / bare sim, MLP (Thrower-v0)", ppo["mlp_ratio"], "<= 1.15"),
-        ("PPO wall / bare sim, GAT (Thrower-v0)", ppo["gat-local_ratio"], "<= 1.3"),
+        ("PPO wall / bare sim, MLP (Thrower-v0)", r["ppo"]["mlp_ratio"], "<= 1.15"),
+        ("PPO wall / bare sim, GAT (Thrower-v0)", r["ppo"]["gat-local_ratio"], "<= 1.3"),
     ]
     for b in (4, 128, 512):
-        r = gat[f"batch_{b}"]
-        rows.append((f"GATConv / dense GAT, fwd+bwd, batch {b}", r["fwd_bwd_speedup"],
-                     f"max |diff| {r['max_abs_diff']:.1e}"))
+        g = r["gat"][f"batch_{b}"]
+        rows.append((f"GATConv / dense GAT, fwd+bwd, batch {b}", g["fwd_bwd_speedup"],
+                     f"max |diff| {g['max_abs_diff']:.1e}"))
+    rows += [
+        ("PPO through a bridge / in-process", r["bridge"]["ratio"], "<= 1.3, same result"),
+        ("two workers / one, robots per hour", r["workers"]["speedup"],
+         f">= 1.8, same results: {r['workers']['same_results']}"),
+        ("evaluation step recorded / unrecorded", r["recording"]["ratio_on_off"],
+         f"+{r['recording']['extra_ms_per_step']:.2f} ms per step; training: never recorded"),
+    ]
     print()
     print(f"{'benchmark':48s} {'ratio':>8s}  note")
     for name, ratio, note in rows:
         print(f"{name:48s} {ratio:8.3f}  {note}")
+    for size, v in r["blob"].items():
+        print(f"{'weight blob round trip ' + size + ' (median ms)':48s} {v['median_ms']:8.2f}  "
+              f"manager -> worker -> manager over Fast DDS")
     print()
-    print(json.dumps({"gat": gat, "ppo": ppo}, indent=1))
+    print(json.dumps(results, indent=1, default=str))
 
 
 if __name__ == "__main__":

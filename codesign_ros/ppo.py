@@ -25,9 +25,11 @@ from torch import nn
 
 from .envs import ACTION_MODES
 from .policies import ActorCritic
-from .simulation import EnvSpec, LocalEnvs, derive_seed
+from .simulation import LOG_SQRT_2PI, EnvSpec, LocalEnvs, TrainingCancelled, derive_seed
+from .simulation import log_prob as _log_prob
 
-LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+__all__ = ["PPOConfig", "TrainResult", "TrainingCancelled", "derive_seed", "evaluation_seed",
+           "train_ppo"]
 
 
 @dataclass(frozen=True)
@@ -131,33 +133,15 @@ class _RewardScaler:
         return np.clip(rewards / math.sqrt(self.var + 1e-8), -10.0, 10.0)
 
 
-def _log_prob(mean, log_std, actions):
-    return (-0.5 * ((actions - mean) / log_std.exp()) ** 2 - log_std - LOG_SQRT_2PI).sum(-1)
-
-
 def evaluate(model: ActorCritic, env, seed: int) -> tuple[float, int]:
     """(return, steps) of one full-length episode of the deterministic policy (raw task reward)
     in ``env``, a batch of one environment without auto-reset."""
-    obs = env.reset([seed])
-    total, steps = 0.0, 0
-    with torch.inference_mode():
-        while True:
-            mean = model.actor(torch.from_numpy(obs))
-            step = env.step(mean.numpy())
-            total += float(step.rewards[0])
-            steps += 1
-            if step.terminated[0] or step.truncated[0]:
-                return total, steps
-            obs = step.obs
+    return env.evaluate(model, seed)
 
 
 def evaluation_seed(seed: int) -> int:
     """The episode seed of a training run's deterministic evaluations."""
     return derive_seed(seed, 3)
-
-
-class TrainingCancelled(Exception):
-    """Raised inside train_ppo when its ``should_stop`` says so (a worker shutting down)."""
 
 
 def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
@@ -222,40 +206,34 @@ def _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start):
             on_eval(entry)
 
     n, b = cfg.num_steps, cfg.num_envs
-    obs_buf = torch.zeros((n, b) + obs_now.shape[1:])
-    act_buf = torch.zeros((n, b, model.num_actuators))
-    logp_buf, rew_buf, done_buf = (torch.zeros((n, b)) for _ in range(3))
+    rew_buf, done_buf = torch.zeros((n, b)), torch.zeros((n, b))
     next_done = torch.zeros(b)
     run_eval(0)
     for update in range(1, cfg.num_updates + 1):
         if cfg.anneal_lr:
             optimizer.param_groups[0]["lr"] = cfg.learning_rate * (1 - (update - 1) / cfg.num_updates)
-        # The policy and the normaliser are constant during a rollout, so only the actor runs
-        # per step; values (and truncation bootstraps) are computed for the whole rollout at once.
+        # The policy and the normaliser are constant during a rollout, so the batch plays it
+        # whole (one message when the simulator is remote); values and truncation bootstraps
+        # are computed for the whole rollout at once.
+        ro = envs.rollout(model, obs_now, gen, n, should_stop)
         truncations: list[tuple[int, int, np.ndarray]] = []
+        finals = iter(ro.final_obs)
         for t in range(n):
-            if should_stop is not None and should_stop():
-                raise TrainingCancelled(f"stopped at update {update}")
-            obs_t = torch.from_numpy(obs_now)
-            with torch.inference_mode():
-                mean = model.actor(obs_t)
-                action = mean + model.log_std.exp() * torch.randn(mean.shape, generator=gen)
-                logp_buf[t] = _log_prob(mean, model.log_std, action)
-            obs_buf[t], act_buf[t], done_buf[t] = obs_t, action, next_done
-            step = envs.step(action.numpy())
-            rewards, dones = step.rewards, step.terminated | step.truncated
+            rewards, dones = ro.rewards[t], ro.terminated[t] | ro.truncated[t]
+            done_buf[t] = next_done
             ep_return += rewards
-            for j, k in enumerate(np.flatnonzero(step.truncated)):
-                truncations.append((t, int(k), step.final_obs[j]))
+            for k in np.flatnonzero(ro.truncated[t]):
+                truncations.append((t, int(k), next(finals)))
             for k in np.flatnonzero(dones):
                 recent.append(float(ep_return[k]))
                 ep_return[k] = 0.0
             sim_steps += b
-            obs_now = step.obs
             if scaler is not None:
                 rewards = scaler(rewards, dones)
             rew_buf[t] = torch.from_numpy(rewards).float()
             next_done = torch.from_numpy(dones).float()
+        obs_now = ro.next_obs
+        obs_buf, act_buf, logp_buf = torch.from_numpy(ro.obs), ro.actions, ro.logp
         next_obs = torch.from_numpy(obs_now)
         with torch.inference_mode():
             val_buf = model.critic(obs_buf.reshape((n * b,) + obs_buf.shape[2:])).view(n, b)

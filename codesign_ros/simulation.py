@@ -4,20 +4,34 @@ PPO steps ``num_envs`` copies of one robot together: ``step(actions)`` takes one
 environment and gives back every environment's next observation, reward and episode end. An
 environment whose episode ends is reset at once (auto-reset) with the seed
 ``derive_seed(reset_seed, 4, k, episode)``, so the stream of episodes depends on the seed alone,
-wherever the simulator runs. ``LocalEnvs`` runs EvoGym in this process; the simulator bridge
-node serves the same batch to a remote trainer (``nodes/sim_client.RemoteEnvs``) and both give
-bit-identical results.
+wherever the simulator runs. ``rollout`` plays a whole PPO rollout with the stochastic policy
+and ``evaluate`` one episode of the deterministic one; they exist so that a remote simulator
+gets one message per rollout instead of one per step. ``LocalEnvs`` runs EvoGym in this
+process; the simulator bridge node serves the same batch to a remote trainer
+(``nodes/sim_client.RemoteEnvs``) and both give bit-identical results.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from .envs import RobotEnv
 
 OBS_KINDS = ("flat", "graph")
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+class TrainingCancelled(Exception):
+    """Raised inside training when its ``should_stop`` says so (a worker shutting down)."""
+
+
+def log_prob(mean, log_std, actions):
+    """Log-density of ``actions`` under the diagonal Gaussian policy, summed over actuators."""
+    return (-0.5 * ((actions - mean) / log_std.exp()) ** 2 - log_std - LOG_SQRT_2PI).sum(-1)
 
 
 def derive_seed(*parts: int) -> int:
@@ -32,6 +46,20 @@ class Step:
     terminated: np.ndarray   # [b] bool
     truncated: np.ndarray    # [b] bool (time limit)
     final_obs: np.ndarray    # [number truncated, ...] the observation at each truncation, env order
+
+
+@dataclass
+class Rollout:
+    """``steps`` batched steps of the stochastic policy (t-major, env-minor)."""
+
+    obs: np.ndarray          # [n, b, ...] float32, the observation each action was chosen from
+    actions: torch.Tensor    # [n, b, A] the sampled policy outputs
+    logp: torch.Tensor       # [n, b] their log-probabilities
+    rewards: np.ndarray      # [n, b] float64 raw task rewards
+    terminated: np.ndarray   # [n, b] bool
+    truncated: np.ndarray    # [n, b] bool
+    final_obs: np.ndarray    # [number truncated, ...] in (t, env) order
+    next_obs: np.ndarray     # [b, ...] the observation after the last step
 
 
 @dataclass(frozen=True)
@@ -105,6 +133,53 @@ class LocalEnvs:
         obs = np.stack(obs)
         final = np.stack(final) if final else np.zeros((0,) + obs.shape[1:], dtype=obs.dtype)
         return Step(obs, rewards, terminated, truncated, final)
+
+    def rollout(self, model, obs: np.ndarray, gen: torch.Generator, steps: int,
+                should_stop: Callable[[], bool] | None = None,
+                on_step: Callable[[Step, np.ndarray], None] | None = None) -> Rollout:
+        """Play ``steps`` batched steps from ``obs`` with actions sampled from ``model``'s policy
+        by ``gen``; the policy stays fixed during the rollout. ``on_step(step, actions)`` sees
+        every step (a bridge shows them)."""
+        b = self.num_envs
+        obs_buf = np.zeros((steps,) + obs.shape, dtype=np.float32)
+        act_buf = torch.zeros((steps, b, self.envs[0].num_actuators))
+        logp_buf = torch.zeros((steps, b))
+        rewards = np.zeros((steps, b))
+        terminated = np.zeros((steps, b), dtype=bool)
+        truncated = np.zeros((steps, b), dtype=bool)
+        finals = []
+        for t in range(steps):
+            if should_stop is not None and should_stop():
+                raise TrainingCancelled(f"stopped at rollout step {t}")
+            with torch.inference_mode():
+                mean = model.actor(torch.from_numpy(obs))
+                action = mean + model.log_std.exp() * torch.randn(mean.shape, generator=gen)
+                logp_buf[t] = log_prob(mean, model.log_std, action)
+            obs_buf[t], act_buf[t] = obs, action
+            step = self.step(action.numpy())
+            rewards[t], terminated[t], truncated[t] = step.rewards, step.terminated, step.truncated
+            finals.extend(step.final_obs)
+            obs = step.obs
+            if on_step is not None:
+                on_step(step, action.numpy())
+        final = np.stack(finals) if finals else np.zeros((0,) + obs.shape[1:], dtype=np.float32)
+        return Rollout(obs_buf, act_buf, logp_buf, rewards, terminated, truncated, final, obs)
+
+    def evaluate(self, model, seed: int) -> tuple[float, int]:
+        """(return, steps) of one full-length episode of the deterministic policy (the
+        Gaussian mean) in the first environment, reset with ``seed``; raw task reward."""
+        if self.spec.reset_seed is not None or self.num_envs != 1:
+            raise ValueError("evaluate() needs a batch of one environment without auto-reset")
+        obs = self.reset([seed])
+        total, steps = 0.0, 0
+        with torch.inference_mode():
+            while True:
+                step = self.step(model.actor(torch.from_numpy(obs)).numpy())
+                total += float(step.rewards[0])
+                steps += 1
+                if step.terminated[0] or step.truncated[0]:
+                    return total, steps
+                obs = step.obs
 
     def close(self) -> None:
         for env in self.envs:

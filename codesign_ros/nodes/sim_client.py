@@ -14,12 +14,13 @@ from collections.abc import Callable
 from dataclasses import asdict
 
 import numpy as np
+import torch
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import UInt8MultiArray
 
-from ..ppo import TrainingCancelled
-from ..simulation import EnvSpec, Step
+from .. import weights
+from ..simulation import EnvSpec, Rollout, Step, TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, decode_tensors, encode_tensors
 from .common import RELIABLE, sim_topic
 
@@ -145,6 +146,31 @@ class RemoteEnvs:
                         out["truncated"].astype(bool), out["final_obs"])
         except KeyError as exc:
             raise BridgeError(f"bridge {self.bridge!r} sent a step reply without {exc}") from exc
+
+    def rollout(self, model, obs: np.ndarray, gen: torch.Generator, steps: int,
+                should_stop=None) -> Rollout:
+        """The whole rollout in the bridge: the policy goes there once, the trajectory comes
+        back once (``should_stop`` is the client's, polled while it waits)."""
+        _, out = self._call("rollout", {"steps": int(steps)}, {
+            "model": np.frombuffer(weights.to_bytes(model), dtype=np.uint8),
+            "gen_state": gen.get_state().numpy(), "obs": np.asarray(obs, dtype=np.float32)})
+        try:
+            gen.set_state(torch.from_numpy(out["gen_state"].copy()))
+            self.sim_steps += steps * self.num_envs
+            return Rollout(out["obs"], torch.from_numpy(out["actions"]),
+                           torch.from_numpy(out["logp"]), out["rewards"],
+                           out["terminated"].astype(bool), out["truncated"].astype(bool),
+                           out["final_obs"], out["next_obs"])
+        except (KeyError, RuntimeError) as exc:
+            raise BridgeError(f"bridge {self.bridge!r} sent a bad rollout reply: {exc}") from exc
+
+    def evaluate(self, model, seed: int) -> tuple[float, int]:
+        reply, _ = self._call("evaluate", {"seed": int(seed)},
+                              {"model": np.frombuffer(weights.to_bytes(model), dtype=np.uint8)})
+        if "return" not in reply or "steps" not in reply:
+            raise BridgeError(f"bridge {self.bridge!r} sent an evaluate reply without a return")
+        self.sim_steps += reply["steps"]
+        return float(reply["return"]), int(reply["steps"])
 
     def close(self) -> None:
         try:

@@ -201,15 +201,37 @@ class SimulatorBridge(Node):
             obs = envs.reset(None if seeds is None else [int(s) for s in seeds])
             session.returns = np.zeros(envs.num_envs)
             return {}, {"obs": obs}
+        if op == "evaluate":
+            if "seed" not in req:
+                raise ValueError("an evaluate request needs a seed")
+            total, steps = envs.evaluate(_model(tensors, envs), int(req["seed"]))
+            return {"return": total, "steps": steps}, {}
+        if envs.flats[0] is None:
+            raise ValueError(f"{op} before reset")
+
+        def shown(step, actions):
+            session.returns += step.rewards
+            self._show_training(sid, session, step, actions[0])
+            session.returns[step.terminated | step.truncated] = 0.0
+
+        if op == "rollout":
+            obs, state = tensors.get("obs"), tensors.get("gen_state")
+            if obs is None or state is None or "steps" not in req:
+                raise ValueError("a rollout request needs tensors 'obs' and 'gen_state' and "
+                                 "a number of steps")
+            gen = torch.Generator()
+            gen.set_state(torch.from_numpy(state.astype(np.uint8)))
+            ro = envs.rollout(_model(tensors, envs), obs.astype(np.float32), gen,
+                              int(req["steps"]), on_step=shown)
+            return {}, {"obs": ro.obs, "actions": ro.actions.numpy(), "logp": ro.logp.numpy(),
+                        "rewards": ro.rewards, "terminated": ro.terminated.astype(np.uint8),
+                        "truncated": ro.truncated.astype(np.uint8), "final_obs": ro.final_obs,
+                        "next_obs": ro.next_obs, "gen_state": gen.get_state().numpy()}
         actions = tensors.get("actions")
         if actions is None or actions.dtype != np.float32:
             raise ValueError("a step request needs a float32 tensor 'actions'")
-        if envs.flats[0] is None:
-            raise ValueError("step before reset")
         step = envs.step(actions)
-        session.returns += step.rewards
-        self._show_training(sid, session, step, actions[0])
-        session.returns[step.terminated | step.truncated] = 0.0
+        shown(step, actions)
         return {}, {"obs": step.obs, "rewards": step.rewards,
                     "terminated": step.terminated.astype(np.uint8),
                     "truncated": step.truncated.astype(np.uint8), "final_obs": step.final_obs}
@@ -404,6 +426,23 @@ def _claim(folder: Path, stem: str) -> Path:
             continue
         return path
     raise OSError(f"{folder}: {stem}.mcap and 9998 numbered variants all exist")
+
+
+def _model(tensors: dict, envs: LocalEnvs):
+    """The policy a rollout or evaluate request carries, checked against the session."""
+    blob = tensors.get("model")
+    if blob is None:
+        raise ValueError("the request carries no tensor 'model'")
+    try:
+        model = weights.from_bytes(blob.astype(np.uint8).tobytes())
+    except weights.WeightsError as exc:
+        raise ValueError(f"bad model: {exc}") from exc
+    if not np.array_equal(model.body, envs.envs[0].body) or model.task != envs.spec.task:
+        raise ValueError("the model is for another robot or task than this session")
+    if model.obs_kind != envs.spec.obs_kind:
+        raise ValueError(f"the model reads {model.obs_kind} observations, the session "
+                         f"gives {envs.spec.obs_kind}")
+    return model
 
 
 def _int_or_none(value):
