@@ -162,3 +162,24 @@ def test_a_killed_manager_resumes_to_the_same_result(system, tmp_path):
     assert second.wait(timeout=300) == 0, system.log("manager2")
     assert "resumed" in system.log("manager2")
     assert (single / "generations.jsonl").read_text() == (out / "generations.jsonl").read_text()
+
+
+def test_a_manager_without_workers_says_so_and_a_late_worker_finishes_the_run(
+        system, ros_here, tmp_path):
+    import rclpy
+    from std_msgs.msg import String
+
+    from codesign_ros.nodes.common import LATCHED, STATUS
+    manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
+                           f"output_dir:={tmp_path / 'run'}", "robots:=3", "population_size:=3")
+    states = []
+    ros_here.create_subscription(String, STATUS, lambda m: states.append(json.loads(m.data)),
+                                 LATCHED)
+    deadline = time.time() + 60
+    while not any(s["state"] == "waiting for workers" for s in states):
+        assert time.time() < deadline, states
+        rclpy.spin_once(ros_here, timeout_sec=0.1)
+    assert states[-1]["waiting_for_workers"] and states[-1]["queued"]
+    system.start("worker", "trainer_worker", "worker_name:=late")
+    assert manager.wait(timeout=300) == 0, system.log("manager")
+    assert "run finished: 3 robots trained" in system.log("manager")

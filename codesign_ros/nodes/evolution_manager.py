@@ -110,6 +110,10 @@ class EvolutionManager(Node):
             self.book.add(robot.job_id)
         if self.run.finished:
             self.get_logger().info(f"run finished: {self.run.robots_trained} robots trained")
+            try:  # the best robot's rollout, with attention for a GAT, ends the Rerun view
+                self.viz.log_best_rollout()
+            except Exception as exc:  # noqa: BLE001 - a view must never cost the run
+                self.get_logger().error(f"rerun: cannot log the best robot's rollout: {exc}")
             self._publish_status()
             if self.exit_when_done:
                 self.finished = True
