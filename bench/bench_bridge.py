@@ -3,9 +3,10 @@
 The same robot (5x5 on Thrower-v0) is trained with the same seed and PPO budget twice per
 round, once with EvoGym in this process and once through a simulator_bridge process (one
 message each way per batched step of 4 environments); the results are identical, so the ratio
-is the price of the wire. Rounds alternate the order; the ratio of the medians is reported.
+is the price of the wire. After an untimed warm-up through the bridge, rounds alternate the
+order; the ratio of the medians is reported.
 
-    python bench/bench_bridge.py [--updates 6] [--rounds 2]
+    python bench/bench_bridge.py [--updates 6] [--rounds 3] [--method mlp]
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ BODY = np.array([[3, 3, 3, 3, 3], [3, 3, 3, 3, 3], [3, 3, 0, 3, 3], [3, 3, 0, 3,
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--updates", type=int, default=6)
-    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--method", default="mlp")
     args = ap.parse_args(argv)
     nodes = Nodes(Path(tempfile.mkdtemp(prefix="bench_bridge_")), domain=71)
@@ -47,6 +48,10 @@ def main(argv=None) -> dict:
     times = {"local": [], "bridge": []}
     fitness = {}
     try:
+        # warm-up, untimed: the bridge's first session pays its imports and first env build
+        warm = make_actor_critic(args.method, BODY, "Thrower-v0", seed=0)
+        train_ppo(warm, "Thrower-v0", PPOConfig(num_updates=1, eval_interval=1000), seed=0,
+                  make_envs=lambda spec: RemoteEnvs(client, spec, robot_id=0))
         for r in range(args.rounds):
             order = ("local", "bridge") if r % 2 == 0 else ("bridge", "local")
             for where in order:

@@ -72,7 +72,8 @@ def main() -> int:
                       f"({time.monotonic() - started:.0f} s)", flush=True)
             seen = len(lines)
             for name, p in procs.items():
-                if p.poll() is not None and name not in reported:
+                if p.poll() is not None and name not in reported and \
+                        (p.returncode != 0 or p is not manager):
                     reported.add(name)
                     print(f"[system] {name} exited with {p.returncode}; see its log")
         code = manager.returncode if manager.returncode is not None else 130
