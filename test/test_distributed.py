@@ -169,17 +169,33 @@ def test_a_manager_without_workers_says_so_and_a_late_worker_finishes_the_run(
     import rclpy
     from std_msgs.msg import String
 
-    from codesign_ros.nodes.common import LATCHED, STATUS
+    from codesign_ros.nodes.common import BEST, LATCHED, LATEST, NEWBORNS, POPULATION, STATUS
+    from codesign_ros.wire import decode_json
     manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
-                           f"output_dir:={tmp_path / 'run'}", "robots:=3", "population_size:=3")
-    states = []
+                           f"output_dir:={tmp_path / 'run'}", "robots:=5", "population_size:=3")
+    states, seen = [], {"newborn": [], "population": [], "best": []}
     ros_here.create_subscription(String, STATUS, lambda m: states.append(json.loads(m.data)),
                                  LATCHED)
+    for topic, schema, qos in ((NEWBORNS, "newborn", LATCHED), (POPULATION, "population", LATEST),
+                               (BEST, "best", LATEST)):
+        ros_here.create_subscription(
+            String, topic, lambda m, k=schema: seen[k].append(decode_json(k, m.data)), qos)
     deadline = time.time() + 60
     while not any(s["state"] == "waiting for workers" for s in states):
         assert time.time() < deadline, states
         rclpy.spin_once(ros_here, timeout_sec=0.1)
     assert states[-1]["waiting_for_workers"] and states[-1]["queued"]
     system.start("worker", "trainer_worker", "worker_name:=late")
+    while manager.poll() is None:
+        rclpy.spin_once(ros_here, timeout_sec=0.1)
     assert manager.wait(timeout=300) == 0, system.log("manager")
-    assert "run finished: 3 robots trained" in system.log("manager")
+    assert "run finished: 5 robots trained" in system.log("manager")
+    for _ in range(20):  # what is still in flight
+        rclpy.spin_once(ros_here, timeout_sec=0.05)
+    # a user echoing the topics sees each newborn once, the population and the best robot
+    assert sorted(n["robot_id"] for n in seen["newborn"]) == [0, 1, 2, 3, 4]
+    assert all(n["inherits"] == (n["parent"] is not None) for n in seen["newborn"])
+    final = seen["population"][-1]
+    assert final["finished"] and all(r["fitness"] is not None for r in final["robots"])
+    best = json.loads((tmp_path / "run" / "best.json").read_text())
+    assert seen["best"][-1]["robot_id"] == best["id"]

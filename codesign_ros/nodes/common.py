@@ -15,6 +15,9 @@ PROGRESS = "/codesign/progress"          # std_msgs/String, heartbeat.schema.jso
 GENERATIONS = "/codesign/generations"    # std_msgs/String, generation_report.schema.json
 STATUS = "/codesign/status"              # std_msgs/String, manager status JSON
 BEST_ROBOT = "/codesign/best_robot"      # std_msgs/UInt8MultiArray, best robot's weights (latched)
+BEST = "/codesign/best"                  # std_msgs/String, best.schema.json (latched)
+POPULATION = "/codesign/population"      # std_msgs/String, population.schema.json (latched)
+NEWBORNS = "/codesign/newborns"          # std_msgs/String, newborn.schema.json
 EVALUATIONS = "/codesign/evaluations"    # std_msgs/String, evaluation.schema.json
 
 

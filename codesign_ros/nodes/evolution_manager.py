@@ -23,12 +23,15 @@ from ..leases import LeaseBook
 from ..viz import RunViz, parse_mode
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
 from .common import (
+    BEST,
     BEST_ROBOT,
     GENERATIONS,
     GET_JOB,
     JOB_WEIGHTS,
     LATCHED,
     LATEST,
+    NEWBORNS,
+    POPULATION,
     PROGRESS,
     RELIABLE,
     RESULTS,
@@ -85,6 +88,10 @@ class EvolutionManager(Node):
         self.pub_gen = self.create_publisher(String, GENERATIONS, LATCHED)
         self.pub_status = self.create_publisher(String, STATUS, LATCHED)
         self.pub_best = self.create_publisher(UInt8MultiArray, BEST_ROBOT, LATEST)
+        self.pub_best_json = self.create_publisher(String, BEST, LATEST)
+        self.pub_population = self.create_publisher(String, POPULATION, LATEST)
+        self.pub_newborns = self.create_publisher(String, NEWBORNS, LATCHED)
+        self.announced: set[int] = set()  # newborns published
         self.create_service(Trigger, GET_JOB, self.on_get_job)
         self.create_subscription(UInt8MultiArray, RESULTS, self.on_result, RELIABLE)
         self.create_subscription(String, PROGRESS, self.on_progress, RELIABLE)
@@ -108,6 +115,14 @@ class EvolutionManager(Node):
                                    f"({report['robots_trained']}/{self.run.config.budget} robots)")
         for robot in self.run.newborns():
             self.book.add(robot.job_id)
+            if robot.id not in self.announced:
+                self.announced.add(robot.id)
+                self.pub_newborns.publish(String(data=encode_json("newborn", {
+                    "schema": "codesign_ros/newborn/1", "robot_id": robot.id,
+                    "parent": robot.parent, "body": robot.body, "generation": robot.generation,
+                    "job_id": robot.job_id,
+                    "inherits": robot.parent is not None and self.run.config.method != "mlp"})))
+        self._publish_population()
         if self.run.finished:
             self.get_logger().info(f"run finished: {self.run.robots_trained} robots trained")
             try:  # the best robot's rollout, with attention for a GAT, ends the Rerun view
@@ -134,7 +149,25 @@ class EvolutionManager(Node):
             self.jobs[job_id] = (encode_json("job", payload), job.init_weights)
         return self.jobs[job_id]
 
+    def _publish_population(self) -> None:
+        run = self.run
+        robots = [run.robots[i] for i in run.population]
+        self.pub_population.publish(String(data=encode_json("population", {
+            "schema": "codesign_ros/population/1", "task": run.config.task,
+            "method": run.config.method, "generation": run.generation,
+            "robots_trained": run.robots_trained, "budget": run.config.budget,
+            "finished": run.finished,
+            "robots": [{"id": r.id, "parent": r.parent, "body": r.body, "born": r.generation,
+                        "fitness": r.fitness, "initial_return": r.initial_return}
+                       for r in robots]})))
+
     def _publish_best(self, report: dict) -> None:
+        best = json.loads((self.run.out / "best.json").read_text())
+        self.pub_best_json.publish(String(data=encode_json("best", {
+            "schema": "codesign_ros/best/1", "robot_id": best["id"], "body": best["body"],
+            "fitness": best["fitness"], "generation": best["generation"],
+            "parent": best["parent"], "task": best["task"], "method": best["method"],
+            "seed": best["seed"]})))
         try:
             blob = self.run.robot_blob(report["best_robot"], report["generation"])
         except (OSError, ValueError) as exc:
