@@ -240,7 +240,7 @@ class CoDesign:
             "robot_id": robot_id, "generation": generation, "fitness": repr(robot.fitness),
             "parent": "" if robot.parent is None else robot.parent, "run_seed": cfg.seed,
             "eval_seed": evaluation_seed(robot_seed(cfg.seed, robot_id)),
-            "action_mode": cfg.ppo.action_mode})
+            "action_mode": cfg.ppo.action_mode, "run_dir": str(self.out.resolve())})
 
     def saved_result(self, robot: Robot) -> dict | None:
         """The result file of a robot trained before a restart, if complete."""

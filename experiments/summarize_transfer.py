@@ -72,7 +72,7 @@ def main(argv=None) -> None:
             x = [u for u, _ in _children(r)[0]["arms"][arm]["curve"]]
             mean, std = curves.mean(0), curves.std(0)
             ax.plot(x, mean, marker="o", ms=3, color=COLORS[arm], label=arm)
-            ax.fill_between(x, mean - std, mean + std, color=COLORS[arm], alpha=0.15)
+            ax.fill_between(x, mean - std, mean + std, color=COLORS[arm], alpha=0.07)
         ax.set_title(r["task"])
         ax.set_xlabel("PPO updates of fine-tuning")
         ax.grid(alpha=0.3)

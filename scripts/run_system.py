@@ -51,8 +51,7 @@ def main() -> int:
     code = 1
     started = time.monotonic()
     try:
-        start("simulator_bridge", "simulator_bridge", "bridge_name:=bridge",
-              f"record_dir:={out / 'recordings'}")
+        start("simulator_bridge", "simulator_bridge", "bridge_name:=bridge")  # records into out
         manager = start("evolution_manager", "evolution_manager", f"task:={args.task}",
                         f"method:={args.method}", f"config:={args.config}",
                         f"seed:={args.seed}", f"output_dir:={out}")

@@ -156,7 +156,7 @@ def test_system_with_bridges_reproduces_the_single_process_run(system, tmp_path)
     out = tmp_path / "distributed"
     for b in ("sim1", "sim2"):
         system.start(b, "simulator_bridge", f"bridge_name:={b}", "evaluate_best:=" +
-                     ("true" if b == "sim1" else "false"), f"record_dir:={tmp_path / 'rec'}")
+                     ("true" if b == "sim1" else "false"))
     manager = system.start("manager", "evolution_manager", "config:=config/smoke.yaml",
                            f"output_dir:={out}")
     system.start("w1", "trainer_worker", "worker_name:=w1", "simulator_bridges:=sim1")
@@ -169,5 +169,5 @@ def test_system_with_bridges_reproduces_the_single_process_run(system, tmp_path)
     system.wait_log("sim1", f"evaluated robot {best}:", timeout=60)
     assert "session" in system.log("sim2") and "evaluated robot" not in system.log("sim2")
     assert generations >= 2
-    # one recording per generation's best robot
-    assert len(list((tmp_path / "rec").glob("gen*-robot*.mcap"))) == generations
+    # one recording per generation's best robot, in the run folder (the bridge can reach it)
+    assert len(list((out / "recordings").glob("gen*-robot*.mcap"))) == generations

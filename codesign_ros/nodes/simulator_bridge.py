@@ -71,9 +71,9 @@ PARAMETERS = {
     "max_blob_bytes": (DEFAULT_MAX_BLOB, "largest request or weight blob accepted"),
     "record": (True, "record every evaluation rollout to an MCAP file in record_dir "
                      "(training sessions are never recorded)"),
-    "record_dir": ("recordings", "folder of the evaluation recordings "
-                                 "(gen<G>-robot<R>.mcap); a relative path is taken from the "
-                                 "bridge's working directory; created when first needed"),
+    "record_dir": ("", "folder of the evaluation recordings (gen<G>-robot<R>.mcap); empty: "
+                       "the run folder's recordings/ when this machine has the run folder "
+                       "(the robot's header names it), else ./recordings"),
 }
 
 
@@ -113,10 +113,7 @@ class SimulatorBridge(Node):
         self.eval_seed = int(p["eval_seed"])
         self.max_blob = int(p["max_blob_bytes"])
         self.record = bool(p["record"])
-        self.record_dir = Path(p["record_dir"])
-        if self.record and not str(p["record_dir"]).strip():
-            raise ValueError("record_dir is empty; give a folder, or record:=false to turn "
-                             "recording off")
+        self.record_dir = Path(p["record_dir"]) if str(p["record_dir"]).strip() else None
         if not self.name or not self.name.replace("_", "").isalnum():
             raise ValueError(f"bridge_name must be letters, digits and _, got {self.name!r}")
         self.sessions: dict[str, Session] = {}
@@ -142,7 +139,9 @@ class SimulatorBridge(Node):
         self.eval_timer.cancel()
         self.get_logger().info(
             f"simulator bridge {self.name} ready on {topic('requests')}; evaluations "
-            + (f"recorded to {self.record_dir.resolve()}" if self.record else "not recorded"))
+            + ("not recorded" if not self.record else "recorded to " + (
+                str(self.record_dir.resolve()) if self.record_dir is not None else
+                "the run folder's recordings/ (or ./recordings)")))
 
     # ---- remote sessions ---------------------------------------------------------------------
     def on_request(self, msg: UInt8MultiArray) -> None:
@@ -365,18 +364,26 @@ class SimulatorBridge(Node):
                                                     "eval_seed", "action_mode")}
         metadata.update(seed=str(ev.seed), bridge=self.name, obs_kind=ev.model.obs_kind,
                         sim_dt_s=repr(SIM_DT))
-        path = None
+        path, folder = None, self._record_folder(m)
         try:
-            self.record_dir.mkdir(parents=True, exist_ok=True)
-            path = _claim(self.record_dir, stem)
+            folder.mkdir(parents=True, exist_ok=True)
+            path = _claim(folder, stem)
             return RolloutRecorder(path, metadata)
         except (OSError, RecordingError) as exc:
             if path is not None:  # no empty or headless file left behind (a full disk)
                 with contextlib.suppress(OSError):
                     path.unlink()
-            self.get_logger().error(f"cannot record robot {robot_id} in {self.record_dir}: "
+            self.get_logger().error(f"cannot record robot {robot_id} in {folder}: "
                                     f"{exc}; evaluating it without a recording")
             return None
+
+    def _record_folder(self, meta: dict) -> Path:
+        if self.record_dir is not None:
+            return self.record_dir
+        run_dir = Path(meta.get("run_dir") or "recordings-nowhere")
+        if meta.get("run_dir") and (run_dir / "config.json").is_file():
+            return run_dir / "recordings"  # the manager's run folder, on this machine
+        return Path("recordings")
 
     def _record_step(self, ev: Evaluation, shown: dict, sim_time: float) -> None:
         try:
