@@ -66,3 +66,15 @@ def run_node(make_node, args=None) -> int:
         rclpy.try_shutdown()
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def node_main(make_node, name: str, config_errors: tuple[type[Exception], ...] = (),
+              args=None) -> None:
+    """A node's console script: run it; a bad parameter (one of ``config_errors``, raised
+    while the node is built) exits 2 with a one-line message instead of a traceback."""
+    try:
+        code = run_node(make_node, args)
+    except config_errors as exc:
+        print(f"{name}: {exc}", flush=True)
+        code = 2
+    raise SystemExit(code)

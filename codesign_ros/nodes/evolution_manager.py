@@ -37,7 +37,7 @@ from .common import (
     RESULTS,
     STATUS,
     declare,
-    run_node,
+    node_main,
 )
 
 PARAMETERS = {
@@ -281,12 +281,7 @@ class EvolutionManager(Node):
 
 
 def main(args=None):
-    try:
-        code = run_node(EvolutionManager, args)
-    except ConfigError as exc:
-        print(f"evolution_manager: {exc}", flush=True)
-        code = 2
-    raise SystemExit(code)
+    node_main(EvolutionManager, "evolution_manager", (ConfigError,), args)
 
 
 if __name__ == "__main__":

@@ -58,7 +58,16 @@ from ..wire import (
     encode_json,
     encode_tensors,
 )
-from .common import BEST_ROBOT, EVALUATIONS, LATCHED, LATEST, RELIABLE, declare, run_node, sim_topic
+from .common import (
+    BEST_ROBOT,
+    EVALUATIONS,
+    LATCHED,
+    LATEST,
+    RELIABLE,
+    declare,
+    node_main,
+    sim_topic,
+)
 from .views import SceneMarkers, matrix
 
 PARAMETERS = {
@@ -460,12 +469,7 @@ def _int_or_none(value):
 
 
 def main(args=None):
-    try:
-        code = run_node(SimulatorBridge, args)
-    except ValueError as exc:
-        print(f"simulator_bridge: {exc}", flush=True)
-        code = 2
-    raise SystemExit(code)
+    node_main(SimulatorBridge, "simulator_bridge", (ValueError,), args)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,8 @@ from .. import weights
 from ..evolution import Job, train_job
 from ..ppo import PPOConfig, TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
-from .common import GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, declare, run_node
+from .common import (GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, declare,
+                     node_main)
 from .sim_client import BridgeClient, RemoteEnvs
 
 PARAMETERS = {
@@ -202,7 +203,7 @@ class TrainerWorker(Node):
 
 
 def main(args=None):
-    raise SystemExit(run_node(TrainerWorker, args))
+    node_main(TrainerWorker, "trainer_worker", (), args)
 
 
 if __name__ == "__main__":
