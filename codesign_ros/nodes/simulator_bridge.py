@@ -73,7 +73,8 @@ from .views import SceneMarkers, matrix
 PARAMETERS = {
     "bridge_name": ("bridge", "topics live under /codesign/sim/<bridge_name>/"),
     "max_sessions": (16, "open sessions at most (the least recently used is closed)"),
-    "session_timeout_s": (300.0, "a session idle this long is closed (its trainer is gone)"),
+    "session_timeout_s": (1800.0, "a session idle this long is closed (its trainer is gone); "
+                          "longer than any pause between a job's evaluations"),
     "publish_period_s": (0.2, "how often a training session's state is shown; 0: never"),
     "evaluate_best": (True, "play the best robot of every generation (/codesign/best_robot)"),
     "eval_seed": (-1, "seed of evaluation episodes; -1: the robot's own (its training eval)"),
