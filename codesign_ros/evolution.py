@@ -39,6 +39,7 @@ from .inheritance import map_weights
 from .morphology import body_from_hash, body_hash, mutate, random_body
 from .policies import PolicyConfig, make_actor_critic
 from .ppo import PPOConfig, TrainResult, derive_seed, evaluation_seed, train_ppo
+from .simulation import LocalEnvs
 
 CHECKPOINT_VERSION = 1
 _TAG_INIT, _TAG_BREED, _TAG_TRAIN, _TAG_WEIGHTS = 11, 12, 13, 14
@@ -108,8 +109,7 @@ def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
         model = make_actor_critic(job.method, body_from_hash(job.body), job.task,
                                   PolicyConfig(**cfg), seed=job.init_seed)
     res: TrainResult = train_ppo(model, job.task, job.ppo, job.seed, on_eval=on_eval,
-                                 should_stop=should_stop, **({} if make_envs is None else
-                                                             {"make_envs": make_envs}))
+                                 should_stop=should_stop, make_envs=make_envs or LocalEnvs)
     blob = weights.to_bytes(model, {"job_id": job.job_id, "robot_id": str(job.robot_id)})
     return JobResult(job.job_id, job.robot_id, float(res.fitness), float(res.initial_return),
                      res.curve, res.env_steps, res.sim_steps, res.wall_time, blob)
