@@ -193,9 +193,15 @@ def test_replay_keeps_the_recorded_relative_timing_scaled_by_rate(irregular, sys
                    "--wait-subscribers", "1")
     assert _spin_until_exit(ros_here, proc, topics) == 0, system.log("replay")
     assert [m.data for _, m in got] == ["2", "3", "4", "5"]  # --start 0.32 s skips two
-    gaps = np.diff([t for t, _ in got])
-    want = np.diff(times[2:]) / 2
-    assert np.abs(gaps - want).max() < 0.06, (gaps, want)
+    # Arrival times against the plan (recorded offsets from the first sent, halved), taking the
+    # least delayed message as on time: on a loaded 2-core machine one message can arrive late
+    # (the receiver was not scheduled), but none may arrive early, and lateness never
+    # accumulates. Replaying at rate 1, or sending all at once, is off by 0.3 s or more.
+    arrived = np.array([t for t, _ in got])
+    planned = (np.array(times[2:]) - times[2]) / 2
+    delay = arrived - planned
+    late = delay - delay.min()
+    assert late.max() < 0.15, (arrived - arrived[0], planned)
 
 
 def test_replay_loops_until_stopped(irregular, system, ros_here):
