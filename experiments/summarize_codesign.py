@@ -1,0 +1,224 @@
+"""Tables of the co-design experiment (experiments/codesign.py) from its run folders.
+
+    python experiments/summarize_codesign.py runs/bench/*/* --out results/codesign
+
+For every run folder it copies the small files (config.json, generations.jsonl, best.json,
+driver.json) to OUT/<task>/<method>-seed<k>/ and writes robots.csv there: one row per trained
+robot with its body, parent, fitness, the evaluation return of its initial policy, and its
+compute. Those folders are run folders for `python -m codesign_ros plot`.
+
+The jump-start of a child is measured in pairs: its initial policy (inherited, or fresh for
+`mlp`) against the fresh policy the same job would have started from without a parent (the
+job's init seed, the same evaluation episode). Fresh policies are evaluated here (one episode
+per child, seconds); for `mlp` the two are the same policy, which checks the pairing.
+
+OUT/summary.md and OUT/summary.json hold three tables: final best fitness per method and task
+(mean +- std over seeds, with the paper's numbers), the jump-start per method, and compute.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from codesign_ros.evolution import _TAG_WEIGHTS, robot_seed
+from codesign_ros.fsutil import atomic_write_json
+from codesign_ros.morphology import body_from_hash
+from codesign_ros.policies import METHODS, PolicyConfig, make_actor_critic
+from codesign_ros.ppo import PPOConfig, derive_seed, evaluation_seed
+from codesign_ros.simulation import EnvSpec, LocalEnvs
+
+# The paper's best fitness after 500 robots per run, mean of 3 runs (from its Thrower-v0 table).
+PAPER = {"Thrower-v0": {"gat-local": 6.258, "gat-global": 6.079, "mlp-transfer": 3.268,
+                        "mlp": 3.353}}
+SMALL_FILES = ("config.json", "generations.jsonl", "best.json", "driver.json")
+COLUMNS = ("id", "parent", "born", "body", "fitness", "initial_return", "fresh_initial_return",
+           "parent_fitness", "env_steps", "sim_steps", "wall_s")
+
+
+def fresh_initial_return(config: dict, robot_id: int, body: str) -> float:
+    """The evaluation return of the fresh policy robot ``robot_id``'s job starts from when it
+    has no parent: the init seed and evaluation episode of that job (evolution.make_job)."""
+    seed = int(config["seed"])
+    ppo = PPOConfig(**config["ppo"])
+    policy = dict(config["policy"], hidden=tuple(config["policy"]["hidden"]))
+    model = make_actor_critic(config["method"], body_from_hash(body), config["task"],
+                              PolicyConfig(**policy), seed=derive_seed(seed, _TAG_WEIGHTS,
+                                                                        robot_id))
+    kind = "graph" if model.obs_kind == "graph" else "flat"
+    env = LocalEnvs(EnvSpec(config["task"], model.body.tolist(), 1, kind, ppo.action_mode))
+    try:
+        model.eval()
+        ret, _ = env.evaluate(model, evaluation_seed(robot_seed(seed, robot_id)))
+    finally:
+        env.close()
+    return float(ret)
+
+
+def robot_rows(run: Path, config: dict, cached: dict[int, dict]) -> list[dict]:
+    """One row per trained robot of the run folder ``run``; fresh returns from ``cached``
+    (the rows of an earlier summary) where there, else evaluated."""
+    born = {}
+    for line in (run / "generations.jsonl").read_text().splitlines():
+        for r in json.loads(line)["robots"]:
+            born[int(r["id"])] = r
+    fitness = {i: r["fitness"] for i, r in born.items()}
+    rows = []
+    for i, r in sorted(born.items()):
+        saved = json.loads((run / "robots" / f"{i}.json").read_text())
+        old = cached.get(i, {})
+        if r["parent"] is None:
+            fresh = r["initial_return"]   # a fresh robot's initial policy is the fresh policy
+        elif old.get("fresh_initial_return") not in (None, ""):
+            fresh = float(old["fresh_initial_return"])
+        else:
+            fresh = fresh_initial_return(config, i, r["body"])
+        parent = r["parent"]
+        rows.append({"id": i, "parent": "" if parent is None else parent, "born": r["born"],
+                     "body": r["body"], "fitness": r["fitness"],
+                     "initial_return": r["initial_return"], "fresh_initial_return": fresh,
+                     "parent_fitness": "" if parent is None else fitness[int(parent)],
+                     "env_steps": saved["env_steps"], "sim_steps": saved["sim_steps"],
+                     "wall_s": round(saved["wall_time"], 2)})
+    return rows
+
+
+def export(run: Path, out: Path) -> dict:
+    """Copy run folder ``run``'s small files and robots.csv under ``out``; its summary."""
+    config = json.loads((run / "config.json").read_text())
+    dest = out / config["task"] / f"{config['method']}-seed{config['seed']}"
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in SMALL_FILES:
+        if (run / name).exists():
+            shutil.copyfile(run / name, dest / name)
+    table = dest / "robots.csv"
+    cached = {}
+    if table.exists():
+        with open(table, newline="") as fh:
+            cached = {int(r["id"]): r for r in csv.DictReader(fh)}
+    rows = robot_rows(run, config, cached)
+    with open(table, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    reports = [json.loads(x) for x in (run / "generations.jsonl").read_text().splitlines()]
+    driver = json.loads((run / "driver.json").read_text()) if (run / "driver.json").exists() \
+        else {}
+    return {"task": config["task"], "method": config["method"], "seed": config["seed"],
+            "folder": str(dest), "generations": len(reports), "robots": len(rows),
+            "budget": config["robots"], "population": config["population_size"],
+            "updates": config["ppo"]["num_updates"],
+            "steps_per_update": config["ppo"]["num_steps"] * config["ppo"]["num_envs"],
+            "best_per_generation": [r["best_fitness"] for r in reports],
+            "final_best": reports[-1]["best_fitness"], "wall_s": driver.get("wall_s"),
+            "workers": driver.get("workers"), "rows": rows}
+
+
+def _ms(values) -> str:
+    v = np.asarray(values, dtype=float)
+    return f"{v.mean():.3f} ± {v.std():.3f}" if len(v) else "—"
+
+
+def _groups(runs: list[dict]):
+    order = {m: i for i, m in enumerate(METHODS)}
+    keys = sorted({(r["task"], r["method"]) for r in runs},
+                  key=lambda k: (k[0], order.get(k[1], len(order)), k[1]))
+    for task, method in keys:
+        yield task, method, [r for r in runs if (r["task"], r["method"]) == (task, method)]
+
+
+def tables(runs: list[dict]) -> tuple[str, dict]:
+    fin, jump, comp = [], [], []
+    for task, method, group in _groups(runs):
+        g = group[0]
+        budget = (f"{g['budget']} robots, pop. {g['population']}, {g['updates']} updates x "
+                  f"{g['steps_per_update']} steps")
+        finals = [r["final_best"] for r in group]
+        paper = PAPER.get(task, {}).get(method)
+        fin.append({"task": task, "method": method, "seeds": sorted(r["seed"] for r in group),
+                    "final_best_mean": float(np.mean(finals)),
+                    "final_best_std": float(np.std(finals)), "final_best": finals,
+                    "paper": paper, "budget": budget})
+        rows = [row for r in group for row in r["rows"]]
+        kids = [row for row in rows if row["parent"] != ""]
+        fresh = [row for row in rows if row["parent"] == ""]
+        k = {c: np.array([float(row[c]) for row in kids]) for c in
+             ("initial_return", "fresh_initial_return", "parent_fitness", "fitness")}
+        jump.append({"task": task, "method": method, "children": len(kids),
+                     "fresh_robots": len(fresh),
+                     "fresh_initial": [float(x["initial_return"]) for x in fresh],
+                     "fresh_after": [float(x["fitness"]) for x in fresh],
+                     **{f"children_{c}": v.tolist() for c, v in k.items()},
+                     "jump_start": (k["initial_return"] - k["fresh_initial_return"]).tolist(),
+                     "gain": (k["fitness"] - k["initial_return"]).tolist()})
+        walls = [r["wall_s"] for r in group if r["wall_s"]]
+        robots_h = [r["robots"] / (r["wall_s"] / 3600) for r in group if r["wall_s"]]
+        env = sum(row["env_steps"] for row in rows)
+        sim = sum(row["sim_steps"] for row in rows)
+        worker_s = sum(row["wall_s"] for row in rows)
+        comp.append({"task": task, "method": method, "runs": len(group),
+                     "run_wall_s": walls, "robots_per_hour": robots_h,
+                     "workers": g["workers"],
+                     "env_steps_per_s_per_worker": env / worker_s,
+                     "sim_steps_per_s_per_worker": sim / worker_s,
+                     "sim_steps_per_s_system": sim / sum(walls) if walls else None})
+    md = ["### Final best fitness (mean ± std over seeds)", "",
+          "| task | method | seeds | final best | paper (500 robots) | budget here |",
+          "|---|---|---|---|---|---|"]
+    for f in fin:
+        paper = "—" if f["paper"] is None else f"{f['paper']:.3f}"
+        md.append(f"| {f['task']} | {f['method']} | {len(f['seeds'])} | "
+                  f"{f['final_best_mean']:.3f} ± {f['final_best_std']:.3f} | {paper} | "
+                  f"{f['budget']} |")
+    md += ["", "### Jump-start in the co-design runs (mean ± std over robots)", "",
+           "Children: initial = the return of the policy a child starts from (inherited, or "
+           "fresh for mlp); fresh = the fresh policy the same job would have started from on "
+           "the same body; jump-start = initial - fresh, paired per child.", "",
+           "| task | method | fresh robots: initial → after | children | child initial | "
+           "same body, fresh | jump-start | parent fitness | child after training |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for j in jump:
+        md.append(f"| {j['task']} | {j['method']} | {_ms(j['fresh_initial'])} → "
+                  f"{_ms(j['fresh_after'])} | {j['children']} | "
+                  f"{_ms(j['children_initial_return'])} | "
+                  f"{_ms(j['children_fresh_initial_return'])} | {_ms(j['jump_start'])} | "
+                  f"{_ms(j['children_parent_fitness'])} | {_ms(j['children_fitness'])} |")
+    md += ["", "### Compute", "",
+           "| task | method | runs | run wall time (s) | robots / hour | env steps / s per "
+           "worker (training) | sim steps / s per worker (with evaluations) | "
+           "sim steps / s, whole system |", "|---|---|---|---|---|---|---|---|"]
+    for c in comp:
+        system = "—" if c["sim_steps_per_s_system"] is None else \
+            f"{c['sim_steps_per_s_system']:.0f}"
+        md.append(f"| {c['task']} | {c['method']} | {c['runs']} | {_ms(c['run_wall_s'])} | "
+                  f"{_ms(c['robots_per_hour'])} | {c['env_steps_per_s_per_worker']:.0f} | "
+                  f"{c['sim_steps_per_s_per_worker']:.0f} | {system} |")
+    return "\n".join(md) + "\n", {"final": fin, "jump_start": jump, "compute": comp}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="run folders of experiments/codesign.py")
+    ap.add_argument("--out", default="results/codesign")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    runs = []
+    for run in map(Path, args.runs):
+        if not (run / "generations.jsonl").exists():
+            print(f"{run}: no finished generation; left out")
+            continue
+        runs.append(export(run, out))
+        print(f"{run}: {runs[-1]['generations']} generations, best {runs[-1]['final_best']:.3f}")
+    md, data = tables(runs)
+    (out / "summary.md").write_text(md)
+    atomic_write_json(out / "summary.json", {
+        **data, "runs": [{k: v for k, v in r.items() if k != "rows"} for r in runs]})
+    print(md)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,62 @@
+"""The co-design experiment's summary (experiments/summarize_codesign.py) on real tiny runs."""
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from codesign_ros.config import load_config
+from codesign_ros.evolution import run_codesign
+from codesign_ros.plots import load_run
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _module(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def summarized(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("codesign")
+    runs = []
+    for method in ("mlp", "gat-local"):
+        runs.append(tmp / "runs" / method)
+        run_codesign(load_config(ROOT / "config" / "smoke.yaml", task="Thrower-v0",
+                                 method=method, seed=3), runs[-1])
+    _module("summarize_codesign").main([*map(str, runs), "--out", str(tmp / "results")])
+    return tmp / "results"
+
+
+def _rows(folder: Path) -> list[dict]:
+    with open(folder / "robots.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_the_fresh_start_of_a_child_is_reproduced_exactly(summarized):
+    # mlp children start fresh, so re-creating the job's fresh policy must give their
+    # recorded initial return to the bit: the pairing behind the jump-start is the real one
+    rows = _rows(summarized / "Thrower-v0" / "mlp-seed3")
+    kids = [r for r in rows if r["parent"]]
+    assert len(rows) == 5 and kids
+    for r in kids:
+        assert float(r["fresh_initial_return"]) == float(r["initial_return"])
+    gat = [r for r in _rows(summarized / "Thrower-v0" / "gat-local-seed3") if r["parent"]]
+    assert gat and all(r["fresh_initial_return"] != "" for r in gat)
+
+
+def test_summary_tables_and_exported_run_folders(summarized):
+    data = json.loads((summarized / "summary.json").read_text())
+    by = {f["method"]: f for f in data["final"]}
+    for method in ("mlp", "gat-local"):
+        run = load_run(summarized / "Thrower-v0" / f"{method}-seed3")  # plot's reader
+        assert by[method]["final_best"] == [run.best_fitness[-1]]
+        assert by[method]["paper"] is not None
+    jump = {j["method"]: j for j in data["jump_start"]}
+    assert jump["mlp"]["jump_start"] == [0.0] * jump["mlp"]["children"]
+    md = (summarized / "summary.md").read_text()
+    assert "| Thrower-v0 | gat-local | 1 |" in md and "6.258" in md
