@@ -50,6 +50,12 @@ def robot_seed(run_seed: int, robot_id: int) -> int:
     return derive_seed(run_seed, _TAG_TRAIN, robot_id)
 
 
+def init_seed(run_seed: int, robot_id: int) -> int:
+    """The seed of robot ``robot_id``'s fresh actor-critic, and of the output rows MapWeights
+    draws for its new actuators."""
+    return derive_seed(run_seed, _TAG_WEIGHTS, robot_id)
+
+
 @dataclass
 class Robot:
     id: int
@@ -224,13 +230,13 @@ class CoDesign:
             parent_model = weights.load(self.robot_dir() / f"{parent.id}.safetensors")
             child = map_weights(parent_model, body_from_hash(parent.body),
                                 body_from_hash(robot.body), cfg.task,
-                                seed=derive_seed(cfg.seed, _TAG_WEIGHTS, robot.id))
+                                seed=init_seed(cfg.seed, robot.id))
             init = weights.to_bytes(child, {"job_id": robot.job_id, "robot_id": str(robot.id),
                                             "parent": str(parent.id)})
         return Job(job_id=robot.job_id, robot_id=robot.id, task=cfg.task, method=cfg.method,
                    body=robot.body, seed=robot_seed(cfg.seed, robot.id), ppo=cfg.ppo,
                    policy=dataclasses.asdict(cfg.policy), init_weights=init,
-                   init_seed=derive_seed(cfg.seed, _TAG_WEIGHTS, robot.id))
+                   init_seed=init_seed(cfg.seed, robot.id))
 
     def robot_blob(self, robot_id: int, generation: int) -> bytes:
         """A trained robot's weights, with what an evaluator needs in the header."""

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from codesign_ros.evolution import _TAG_WEIGHTS, robot_seed
+from codesign_ros.evolution import init_seed, robot_seed
 from codesign_ros.fsutil import atomic_write_json
 from codesign_ros.morphology import body_from_hash
 from codesign_ros.policies import METHODS, PolicyConfig, make_actor_critic
-from codesign_ros.ppo import PPOConfig, derive_seed, evaluation_seed
+from codesign_ros.ppo import PPOConfig, evaluation_seed
 from codesign_ros.simulation import EnvSpec, LocalEnvs
 
 # The paper's best fitness after 500 robots per run, mean of 3 runs (from its Thrower-v0 table).
@@ -47,8 +47,7 @@ def fresh_initial_return(config: dict, robot_id: int, body: str) -> float:
     ppo = PPOConfig(**config["ppo"])
     policy = dict(config["policy"], hidden=tuple(config["policy"]["hidden"]))
     model = make_actor_critic(config["method"], body_from_hash(body), config["task"],
-                              PolicyConfig(**policy), seed=derive_seed(seed, _TAG_WEIGHTS,
-                                                                        robot_id))
+                              PolicyConfig(**policy), seed=init_seed(seed, robot_id))
     kind = "graph" if model.obs_kind == "graph" else "flat"
     env = LocalEnvs(EnvSpec(config["task"], model.body.tolist(), 1, kind, ppo.action_mode))
     try:
