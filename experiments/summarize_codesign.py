@@ -117,9 +117,9 @@ def export(run: Path, out: Path) -> dict:
             "workers": driver.get("workers"), "rows": rows}
 
 
-def _ms(values) -> str:
+def _ms(values, fmt: str = ".3f") -> str:
     v = np.asarray(values, dtype=float)
-    return f"{v.mean():.3f} ± {v.std():.3f}" if len(v) else "—"
+    return f"{v.mean():{fmt}} ± {v.std():{fmt}}" if len(v) else "—"
 
 
 def _groups(runs: list[dict]):
@@ -154,17 +154,19 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                      **{f"children_{c}": v.tolist() for c, v in k.items()},
                      "jump_start": (k["initial_return"] - k["fresh_initial_return"]).tolist(),
                      "gain": (k["fitness"] - k["initial_return"]).tolist()})
-        walls = [r["wall_s"] for r in group if r["wall_s"]]
-        robots_h = [r["robots"] / (r["wall_s"] / 3600) for r in group if r["wall_s"]]
+        timed = [r for r in group if r["wall_s"]]   # runs the driver finished and timed
+        walls = [r["wall_s"] for r in timed]
+        robots_h = [r["robots"] / (r["wall_s"] / 3600) for r in timed]
         env = sum(row["env_steps"] for row in rows)
         sim = sum(row["sim_steps"] for row in rows)
         worker_s = sum(row["wall_s"] for row in rows)
+        timed_sim = sum(row["sim_steps"] for r in timed for row in r["rows"])
         comp.append({"task": task, "method": method, "runs": len(group),
                      "run_wall_s": walls, "robots_per_hour": robots_h,
                      "workers": g["workers"],
                      "env_steps_per_s_per_worker": env / worker_s,
                      "sim_steps_per_s_per_worker": sim / worker_s,
-                     "sim_steps_per_s_system": sim / sum(walls) if walls else None})
+                     "sim_steps_per_s_system": timed_sim / sum(walls) if walls else None})
     md = ["### Final best fitness (mean ± std over seeds)", "",
           "| task | method | seeds | final best | paper (500 robots) | budget here |",
           "|---|---|---|---|---|---|"]
@@ -193,8 +195,9 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
     for c in comp:
         system = "—" if c["sim_steps_per_s_system"] is None else \
             f"{c['sim_steps_per_s_system']:.0f}"
-        md.append(f"| {c['task']} | {c['method']} | {c['runs']} | {_ms(c['run_wall_s'])} | "
-                  f"{_ms(c['robots_per_hour'])} | {c['env_steps_per_s_per_worker']:.0f} | "
+        md.append(f"| {c['task']} | {c['method']} | {c['runs']} | "
+                  f"{_ms(c['run_wall_s'], '.0f')} | {_ms(c['robots_per_hour'], '.0f')} | "
+                  f"{c['env_steps_per_s_per_worker']:.0f} | "
                   f"{c['sim_steps_per_s_per_worker']:.0f} | {system} |")
     return "\n".join(md) + "\n", {"final": fin, "jump_start": jump, "compute": comp}
 
