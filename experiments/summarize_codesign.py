@@ -152,6 +152,8 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                      "fresh_initial": [float(x["initial_return"]) for x in fresh],
                      "fresh_after": [float(x["fitness"]) for x in fresh],
                      **{f"children_{c}": v.tolist() for c, v in k.items()},
+                     "improved": sum(float(r["fitness"]) > float(r["initial_return"])
+                                     for r in rows) / len(rows),
                      "jump_start": (k["initial_return"] - k["fresh_initial_return"]).tolist(),
                      "gain": (k["fitness"] - k["initial_return"]).tolist()})
         timed = [r for r in group if r["wall_s"]]   # runs the driver finished and timed
@@ -178,16 +180,18 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
     md += ["", "### Jump-start in the co-design runs (mean ± std over robots)", "",
            "Children: initial = the return of the policy a child starts from (inherited, or "
            "fresh for mlp); fresh = the fresh policy the same job would have started from on "
-           "the same body; jump-start = initial - fresh, paired per child.", "",
+           "the same body; jump-start = initial - fresh, paired per child. Improved: the share "
+           "of all robots whose fitness beats their initial policy's return.", "",
            "| task | method | fresh robots: initial → after | children | child initial | "
-           "same body, fresh | jump-start | parent fitness | child after training |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "same body, fresh | jump-start | parent fitness | child after training | improved |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for j in jump:
         md.append(f"| {j['task']} | {j['method']} | {_ms(j['fresh_initial'])} → "
                   f"{_ms(j['fresh_after'])} | {j['children']} | "
                   f"{_ms(j['children_initial_return'])} | "
                   f"{_ms(j['children_fresh_initial_return'])} | {_ms(j['jump_start'])} | "
-                  f"{_ms(j['children_parent_fitness'])} | {_ms(j['children_fitness'])} |")
+                  f"{_ms(j['children_parent_fitness'])} | {_ms(j['children_fitness'])} | "
+                  f"{j['improved']:.0%} |")
     md += ["", "### Compute", "",
            "| task | method | runs | run wall time (s) | robots / hour | env steps / s per "
            "worker (training) | sim steps / s per worker (with evaluations) | "
