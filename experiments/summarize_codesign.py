@@ -9,8 +9,11 @@ compute. Those folders are run folders for `python -m codesign_ros plot`.
 
 The jump-start of a child is measured in pairs: its initial policy (inherited, or fresh for
 `mlp`) against the fresh policy the same job would have started from without a parent (the
-job's init seed, the same evaluation episode). Fresh policies are evaluated here (one episode
-per child, seconds); for `mlp` the two are the same policy, which checks the pairing.
+job's init seed, the same evaluation episode). That fresh start is run here through train_job up to its first evaluation (seconds per
+child), the worker's own code path. For `mlp` the two are the same policy, which measures the
+pairing's error: a fresh process reproduces a worker's value to the bit, but in one process
+that runs many jobs the simulator's results move slightly with what it ran before (up to
+0.0015 on Thrower-v0 and 0.06 on Carrier-v1 in the README's runs).
 
 OUT/summary.md and OUT/summary.json hold three tables: final best fitness per method and task
 (mean +- std over seeds, with the paper's numbers), the jump-start per method, and compute.
@@ -24,13 +27,12 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from codesign_ros.evolution import init_seed, robot_seed
+from codesign_ros.evolution import Job, init_seed, robot_seed, train_job
 from codesign_ros.fsutil import atomic_write_json
-from codesign_ros.morphology import body_from_hash
-from codesign_ros.policies import METHODS, PolicyConfig, make_actor_critic
-from codesign_ros.ppo import PPOConfig, evaluation_seed
-from codesign_ros.simulation import EnvSpec, LocalEnvs
+from codesign_ros.policies import METHODS
+from codesign_ros.ppo import PPOConfig
 
 # The paper's best fitness after 500 robots per run, mean of 3 runs (from its Thrower-v0 table).
 PAPER = {"Thrower-v0": {"gat-local": 6.258, "gat-global": 6.079, "mlp-transfer": 3.268,
@@ -40,27 +42,32 @@ COLUMNS = ("id", "parent", "born", "body", "fitness", "initial_return", "fresh_i
            "parent_fitness", "env_steps", "sim_steps", "wall_s")
 
 
+class _InitialReturn(Exception):
+    """Raised from train_job's first progress report to stop it there, with its return."""
+
+
 def fresh_initial_return(config: dict, robot_id: int, body: str) -> float:
     """The evaluation return of the fresh policy robot ``robot_id``'s job starts from when it
-    has no parent: the init seed and evaluation episode of that job (evolution.make_job)."""
+    has no parent: the parentless job of evolution.make_job, run through train_job itself up to
+    its update-0 evaluation (the same code path as a worker, so the pairing is exact)."""
     seed = int(config["seed"])
-    ppo = PPOConfig(**config["ppo"])
-    policy = dict(config["policy"], hidden=tuple(config["policy"]["hidden"]))
-    model = make_actor_critic(config["method"], body_from_hash(body), config["task"],
-                              PolicyConfig(**policy), seed=init_seed(seed, robot_id))
-    kind = "graph" if model.obs_kind == "graph" else "flat"
-    env = LocalEnvs(EnvSpec(config["task"], model.body.tolist(), 1, kind, ppo.action_mode))
+    job = Job(f"fresh-{robot_id}", robot_id, config["task"], config["method"], body,
+              robot_seed(seed, robot_id), PPOConfig(**config["ppo"]), config["policy"],
+              None, init_seed(seed, robot_id))
+
+    def stop(entry: dict):
+        raise _InitialReturn(entry["eval_return"])
+
     try:
-        model.eval()
-        ret, _ = env.evaluate(model, evaluation_seed(robot_seed(seed, robot_id)))
-    finally:
-        env.close()
-    return float(ret)
+        train_job(job, on_eval=stop)
+    except _InitialReturn as first:
+        return float(first.args[0])
+    raise RuntimeError(f"robot {robot_id}: training reported no update-0 evaluation")
 
 
 def robot_rows(run: Path, config: dict, cached: dict[int, dict]) -> list[dict]:
     """One row per trained robot of the run folder ``run``; fresh returns from ``cached``
-    (the rows of an earlier summary) where there, else evaluated."""
+    (the rows of an earlier summary) where they are for the same body, else evaluated."""
     born = {}
     for line in (run / "generations.jsonl").read_text().splitlines():
         for r in json.loads(line)["robots"]:
@@ -72,7 +79,7 @@ def robot_rows(run: Path, config: dict, cached: dict[int, dict]) -> list[dict]:
         old = cached.get(i, {})
         if r["parent"] is None:
             fresh = r["initial_return"]   # a fresh robot's initial policy is the fresh policy
-        elif old.get("fresh_initial_return") not in (None, ""):
+        elif old.get("body") == r["body"] and old.get("fresh_initial_return") not in (None, ""):
             fresh = float(old["fresh_initial_return"])
         else:
             fresh = fresh_initial_return(config, i, r["body"])
@@ -109,7 +116,8 @@ def export(run: Path, out: Path) -> dict:
         else {}
     return {"task": config["task"], "method": config["method"], "seed": config["seed"],
             "folder": str(dest), "generations": len(reports), "robots": len(rows),
-            "budget": config["robots"], "population": config["population_size"],
+            "budget": config.get("robots_by_task", {}).get(config["task"], config["robots"]),
+            "population": config["population_size"],
             "updates": config["ppo"]["num_updates"],
             "steps_per_update": config["ppo"]["num_steps"] * config["ppo"]["num_envs"],
             "best_per_generation": [r["best_fitness"] for r in reports],
@@ -211,6 +219,7 @@ def main(argv=None) -> None:
     ap.add_argument("runs", nargs="+", help="run folders of experiments/codesign.py")
     ap.add_argument("--out", default="results/codesign")
     args = ap.parse_args(argv)
+    torch.set_num_threads(1)   # as the trainers: one evaluation at a time, no thread pool
     out = Path(args.out)
     runs = []
     for run in map(Path, args.runs):
