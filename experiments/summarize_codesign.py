@@ -49,7 +49,7 @@ class _InitialReturn(Exception):
 def fresh_initial_return(config: dict, robot_id: int, body: str) -> float:
     """The evaluation return of the fresh policy robot ``robot_id``'s job starts from when it
     has no parent: the parentless job of evolution.make_job, run through train_job itself up to
-    its update-0 evaluation (the same code path as a worker, so the pairing is exact)."""
+    its update-0 evaluation (a worker's code path; see the module docstring for its error)."""
     seed = int(config["seed"])
     job = Job(f"fresh-{robot_id}", robot_id, config["task"], config["method"], body,
               robot_seed(seed, robot_id), PPOConfig(**config["ppo"]), config["policy"],
