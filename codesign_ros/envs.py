@@ -33,6 +33,9 @@ PAPER_TASKS = ("Pusher-v1", "Thrower-v0", "Carrier-v1", "Catcher-v0")
 # PhysicsEngine.h). EvoGym's Python API exposes no dt; this is its integrator's own time.
 SIM_DT = 30 * 0.0001
 ACTION_MODES = ("centered", "raw")
+# Node feature channels (RobotEnv.graph_obs): 0-1 position relative to the COM, 2-3 its
+# displacement from the rest pose, 4-5 velocity, 6-9 material mix, then the task's own features.
+MATERIAL_CHANNELS = slice(6, 10)
 ACTION_LOW, ACTION_HIGH = 0.6, 1.6
 
 

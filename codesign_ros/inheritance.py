@@ -4,18 +4,18 @@ MapWeights (the paper's Algorithm 2), for GAT actor-critics. Let the parent have
 P_1..P_Ap and the child C_1..C_Ac, each identified by its voxel cell (row, col) on the shared grid.
 
     1. child  <- a fresh actor-critic for the child body (seeded)
-    2. copy GAT layers, MLP hidden layers and the observation normaliser whole (their shapes do
-       not depend on the body)
+    2. copy GAT layers and MLP hidden layers whole (their shapes do not depend on the body)
     3. for each child actuator k whose cell holds a parent actuator m:
-           actor_out.weight[k, :] <- parent actor_out.weight[m, :]
-           actor_out.bias[k]      <- parent actor_out.bias[m]
+           actor_out.weight[k, :] <- parent actor_out.weight[m, :]    (``rows`` head only)
+           actor_out.bias[k]      <- parent actor_out.bias[m]         (``rows`` head only)
            log_std[k]             <- parent log_std[m]
        child actuators with no parent counterpart keep their fresh random rows; parent
-       actuators absent in the child are dropped
+       actuators absent in the child are dropped. The ``shared`` head's output layer serves
+       every actuator, so it is copied whole.
     4. copy the critic whole (its output is one value for any body)
-
-Node correspondence (graph.node_correspondence) matches sensors by grid position; GAT weights
-are shared by all nodes, so it is reported rather than needed for copying.
+    5. the observation normaliser: per channel (``node_norm: channel``) it is copied whole; per
+       node (``node``) child node i takes the statistics of its parent node
+       (graph.node_correspondence, by grid position) and unmatched nodes start fresh.
 
 MLP transfer (Harada & Iba 2024; method ``mlp-transfer``). The first layer of the actor and of the
 critic reads the flat observation [task features | x_0..x_{N-1} | y_0..y_{N-1} | task features]
@@ -26,7 +26,10 @@ critic reads the flat observation [task features | x_0..x_{N-1} | y_0..y_{N-1} |
                                                                      parent node j by grid position
     unmatched child nodes keep their fresh columns; the bias b1 and all hidden layers are copied;
     actor output rows and log-std by actuator cell as above; the critic's output layer whole.
-    The observation normaliser starts fresh (the input's meaning per column has changed).
+    The observation normaliser is mapped column by column exactly as W1's columns are: matched
+    columns keep the parent's mean, variance and sample count, new ones start fresh. (Harada &
+    Iba do not say what happens to it; a fresh normaliser would make even a child with its
+    parent's own body act differently, since W1 was trained on normalised inputs.)
 """
 from __future__ import annotations
 
@@ -69,16 +72,31 @@ def _map_actor_outputs(child: ActorCritic, parent: ActorCritic, act_match: np.nd
     _copy_rows(child.log_std, parent.log_std, act_match)
 
 
-def _map_first_layer(dst: torch.nn.Linear, src: torch.nn.Linear, child_layout, parent_layout,
-                     node_match: np.ndarray) -> None:
-    cols_c = child_layout.task_columns()
-    cols_p = parent_layout.task_columns()
-    dst.weight[:, torch.as_tensor(cols_c)] = src.weight[:, torch.as_tensor(cols_p)]
+def flat_column_map(child_layout, parent_layout, node_match: np.ndarray) -> np.ndarray:
+    """For each column of the child's flat observation, the parent's column with the same
+    meaning, or -1: task columns one to one, x/y columns of matched nodes. Shape [D_child]."""
+    cols = np.full(child_layout.dim, -1, dtype=np.int64)
+    cols[child_layout.task_columns()] = parent_layout.task_columns()
     for i, j in enumerate(node_match):
         if j >= 0:
-            dst.weight[:, child_layout.x_column(i)] = src.weight[:, parent_layout.x_column(j)]
-            dst.weight[:, child_layout.y_column(i)] = src.weight[:, parent_layout.y_column(j)]
+            cols[child_layout.x_column(i)] = parent_layout.x_column(j)
+            cols[child_layout.y_column(i)] = parent_layout.y_column(j)
+    return cols
+
+
+def _map_first_layer(dst: torch.nn.Linear, src: torch.nn.Linear, columns: np.ndarray) -> None:
+    _copy_rows(dst.weight.T, src.weight.T, columns)
     dst.bias.copy_(src.bias)
+
+
+def _map_normalizer(dst, src, match: np.ndarray) -> None:
+    """Statistics of element i of the normaliser's first axis <- the parent's match[i];
+    fresh where match[i] is -1."""
+    for name in ("mean", "var", "count"):
+        _copy_rows(getattr(dst, name), getattr(src, name), match)
+    new = np.flatnonzero(match < 0)
+    if len(new):
+        dst.reset_elements(torch.as_tensor(new))
 
 
 def map_weights(parent_actor_critic: ActorCritic, parent_body, child_body, task: str,
@@ -103,19 +121,29 @@ def map_weights(parent_actor_critic: ActorCritic, parent_body, child_body, task:
                       actuators=actuator_correspondence(g_child, g_parent))
     with torch.no_grad():
         if isinstance(parent, GATActorCritic):
-            for name in ("obs_norm", "actor_gat", "critic_gat", "actor_body", "critic_body",
-                         "critic_out"):
+            for name in ("actor_gat", "critic_gat", "actor_body", "critic_body", "critic_out"):
                 _copy_module(getattr(child, name), getattr(parent, name))
+            if parent.per_node:
+                _map_normalizer(child.obs_norm, parent.obs_norm, mapping.nodes)
+            else:
+                _copy_module(child.obs_norm, parent.obs_norm)
+            if parent.shared_head:
+                _copy_module(child.actor_out, parent.actor_out)
+                _copy_rows(child.log_std, parent.log_std, mapping.actuators)
+            else:
+                _map_actor_outputs(child, parent, mapping.actuators)
         elif isinstance(parent, MLPActorCritic):
             lay_c, _, _ = describe(task, child_body)
             lay_p, _, _ = describe(task, parent_body)
+            columns = flat_column_map(lay_c, lay_p, mapping.nodes)
             for name in ("actor_body", "critic_body"):
                 dst, src = getattr(child, name), getattr(parent, name)
-                _map_first_layer(dst[0], src[0], lay_c, lay_p, mapping.nodes)
+                _map_first_layer(dst[0], src[0], columns)
                 for layer_dst, layer_src in list(zip(dst, src))[1:]:
                     _copy_module(layer_dst, layer_src)
             _copy_module(child.critic_out, parent.critic_out)
+            _map_normalizer(child.obs_norm, parent.obs_norm, columns)
+            _map_actor_outputs(child, parent, mapping.actuators)
         else:
             raise TypeError(f"cannot inherit from {type(parent).__name__}")
-        _map_actor_outputs(child, parent, mapping.actuators)
     return (child, mapping) if return_mapping else child

@@ -3,21 +3,34 @@
 GAT actor-critic (methods ``gat-local`` and ``gat-global``), for a body with N nodes and A
 actuators and node features x [B, N, F] (graph.py / envs.py):
 
-    x_n   = clip((x - mu) / sigma, -10, 10)            running per-channel normalisation
+    x_n   = clip((x - mu) / sigma, -10, 10)            running normalisation (``node_norm``)
     x_n   = mean_nodes(x_n) on every node               (gat-global only)
-    h     = tanh(GATConv(x_n, edges, e))                [B, N, H*C], e = edge offsets in voxels
+    h     = ELU(GATConv(x_n, edges, e))                 [B, N, H*C], e = edge offsets in voxels
     g     = mean_nodes(h)                               [B, H*C]
-    actor = Linear_A(tanh MLP(g))  -> Gaussian mean     [B, A], log-std [A] state-free
     critic= Linear_1(tanh MLP'(g)) -> value             [B]
 
-Everything but the two output layers and the log-std is independent of the body, which is what
-MapWeights (inheritance.py) exploits. The actor and critic have separate GAT layers and MLPs.
+and one of two actor heads (``actor_head``):
+
+    rows   (the paper's)  mean = Linear_A(tanh MLP(g))                      [B, A]
+    shared                z_a  = [g, mean of h over the 4 corner nodes of actuator a's voxel]
+                          mean_a = Linear_1(tanh MLP(z_a)), one MLP for every actuator   [B, A]
+
+with a state-free per-actuator log-std [A]. With ``rows`` everything but the two output layers
+and the log-std is independent of the body; with ``shared`` only the log-std depends on it. That
+is what MapWeights (inheritance.py) exploits. The actor and critic have separate GAT layers and
+MLPs.
+
+Normalisation of node features (``node_norm``): ``channel`` keeps one mean and variance per
+feature channel over all nodes (the paper's description leaves this open); ``node`` keeps them
+per node and channel, as the MLP does for its own columns, so a channel's spread across the
+body does not swamp its change in time; the material channels, constant per node, then stay raw.
 
 MLP actor-critic (``mlp`` and ``mlp-transfer``), as EvoGym's PPO baseline: the flat EvoGym
 observation, running normalisation, two tanh layers of 64 for the actor and for the critic.
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,12 +39,28 @@ import torch
 from torch import Tensor, nn
 from torch_geometric.nn import GATConv
 
-from .envs import EDGE_SCALE, describe
+from .envs import EDGE_SCALE, MATERIAL_CHANNELS, describe
 from .gat import FixedGraph, dense_gat, dense_gat_pair, reference_gat
 from .graph import build_graph
 from .morphology import check_body
 
 METHODS = ("gat-local", "gat-global", "mlp-transfer", "mlp")
+ACTOR_HEADS = ("rows", "shared")
+NODE_NORMS = ("channel", "node")
+
+
+@contextlib.contextmanager
+def pinned_threads(n: int):
+    """Run torch ops on ``n`` intra-op threads inside the block. The result of a reduction (an
+    orthogonal init's QR, a matmul) can depend on the thread count in its last bits, and a
+    chaotic simulator grows such bits into different returns, so everything that must give the
+    same numbers in any process (building, training, evaluating a policy) runs pinned."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class UnknownMethodError(ValueError):
@@ -58,28 +87,58 @@ class PolicyConfig:
     """initial log standard deviation of every action"""
     fast_gat: bool = True
     """use the batched dense GAT (gat.py); False runs PyG's GATConv (the reference)"""
+    actor_head: str = "rows"
+    """GAT actor readout: 'rows' (the paper's: pooled vector -> MLP -> one output row per
+    actuator) or 'shared' (one MLP for every actuator, fed the pooled vector and the mean
+    embedding of the actuator voxel's corner nodes)"""
+    node_norm: str = "channel"
+    """GAT node-feature normalisation: 'channel' (one mean/variance per channel over all nodes)
+    or 'node' (per node and channel; material channels raw)"""
+
+    def __post_init__(self):
+        if self.actor_head not in ACTOR_HEADS:
+            raise ValueError(f"policy.actor_head must be one of {ACTOR_HEADS}, "
+                             f"got {self.actor_head!r}")
+        if self.node_norm not in NODE_NORMS:
+            raise ValueError(f"policy.node_norm must be one of {NODE_NORMS}, "
+                             f"got {self.node_norm!r}")
 
 
 class RunningNorm(nn.Module):
-    """Running mean and variance over the last dimension (parallel Welford), like VecNormalize."""
+    """Running mean and variance of each element of a trailing ``shape`` (parallel Welford),
+    like VecNormalize. ``shape`` is a feature count (one statistic per column) or e.g. (N, F)
+    (one per node and channel). Every element keeps its own sample count, so statistics mapped
+    in from a parent (inheritance.py) and fresh ones each move at their own pace."""
 
-    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8):
+    def __init__(self, shape, clip: float = 10.0, eps: float = 1e-8):
         super().__init__()
+        self.shape = (int(shape),) if isinstance(shape, (int, np.integer)) else tuple(shape)
         self.clip, self.eps = clip, eps
-        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
-        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
-        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(self.shape, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(self.shape, dtype=torch.float64))
+        self.register_buffer("count", torch.full(self.shape, 1e-4, dtype=torch.float64))
 
     @torch.no_grad()
     def update(self, x: Tensor) -> None:
-        x = x.reshape(-1, x.shape[-1]).double()
+        x = x.reshape((-1,) + self.shape).double()
         n = x.shape[0]
         b_mean, b_var = x.mean(0), x.var(0, unbiased=False)
         delta, total = b_mean - self.mean, self.count + n
         m2 = self.var * self.count + b_var * n + delta.pow(2) * self.count * n / total
         self.mean += delta * n / total
         self.var.copy_(m2 / total)
-        self.count.fill_(total)
+        self.count.copy_(total)
+
+    def reset_elements(self, index) -> None:
+        """Fresh statistics (mean 0, variance 1, no samples) at ``index`` of the first axis."""
+        self.mean[index], self.var[index], self.count[index] = 0.0, 1.0, 1e-4
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # weight files written before per-element counts kept one scalar count
+        key = prefix + "count"
+        if key in state_dict and state_dict[key].dim() == 0:
+            state_dict[key] = state_dict[key].expand(self.shape).clone()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(self, x: Tensor) -> Tensor:
         z = (x - self.mean.float()) / torch.sqrt(self.var.float() + self.eps)
@@ -165,52 +224,79 @@ class GATActorCritic(ActorCritic):
                  config: PolicyConfig):
         super().__init__(method, task, body, num_actuators, config)
         self.global_mode = method == "gat-global"
+        self.shared_head = config.actor_head == "shared"
         self.graph_info = build_graph(self.body)
         self.graph = FixedGraph(torch.as_tensor(self.graph_info.edge_index),
                                 self.graph_info.num_nodes)
         self.node_dim = node_dim
-        self.obs_norm = RunningNorm(node_dim)
+        n = self.graph_info.num_nodes
+        self.per_node = config.node_norm == "node"
+        self.obs_norm = RunningNorm((n, node_dim) if self.per_node else node_dim)
         width = config.gat_channels * config.gat_heads
 
         def conv():
             return GATConv(node_dim, config.gat_channels, heads=config.gat_heads, edge_dim=2)
 
         self.actor_gat, self.critic_gat = conv(), conv()
-        self.actor_body = _mlp(width, config.hidden)
-        self.actor_out = _head(config.hidden[-1], num_actuators, 0.01)
+        if self.shared_head:
+            # [A, N]: row a averages the corner nodes of actuator a's voxel
+            corners = self.graph_info.voxel_corners[self.graph_info.actuator_voxels]
+            pick = torch.zeros(num_actuators, n)
+            for a, nodes in enumerate(corners.tolist()):
+                pick[a, nodes] = 1.0 / len(nodes)
+            self.register_buffer("actuator_nodes", pick, persistent=False)
+            self.actor_body = _mlp(2 * width, config.hidden)
+            self.actor_out = _head(config.hidden[-1], 1, 0.01)
+        else:
+            self.actor_body = _mlp(width, config.hidden)
+            self.actor_out = _head(config.hidden[-1], num_actuators, 0.01)
         self.critic_body = _mlp(width, config.hidden)
         self.critic_out = _head(config.hidden[-1], 1, 1.0)
 
     def _inputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Normalised node features [B, N, F] and the positions [B, N, 2] the edges use."""
         x = self.obs_norm(obs)
+        if self.per_node:  # a node's materials never change: its own statistics would zero them
+            x = torch.cat([x[..., :MATERIAL_CHANNELS.start], obs[..., MATERIAL_CHANNELS],
+                           x[..., MATERIAL_CHANNELS.stop:]], dim=-1)
         if self.global_mode:
             x = x.mean(dim=1, keepdim=True).expand_as(x)
         return x, obs[..., 0:2]
 
-    def _embed(self, conv: GATConv, x: Tensor, pos: Tensor) -> Tensor:
+    def _node_embeddings(self, conv: GATConv, x: Tensor, pos: Tensor) -> Tensor:
         gat = dense_gat if self.config.fast_gat else reference_gat
-        return F.elu(gat(conv, self.graph, x, pos, EDGE_SCALE)).mean(dim=1)
+        return F.elu(gat(conv, self.graph, x, pos, EDGE_SCALE))
+
+    def _actor_readout(self, h: Tensor) -> Tensor:
+        """Node embeddings [B, N, D] -> action mean [B, A]."""
+        g = h.mean(dim=1)
+        if not self.shared_head:
+            return self.actor_out(self.actor_body(g))
+        local = self.actuator_nodes @ h                                  # [B, A, D]
+        z = torch.cat([g.unsqueeze(1).expand_as(local), local], dim=-1)  # [B, A, 2D]
+        return self.actor_out(self.actor_body(z)).squeeze(-1)
+
+    def _critic_readout(self, h: Tensor) -> Tensor:
+        return self.critic_out(self.critic_body(h.mean(dim=1))).squeeze(-1)
 
     def actor(self, obs):
         x, e = self._inputs(obs)
-        return self.actor_out(self.actor_body(self._embed(self.actor_gat, x, e)))
+        return self._actor_readout(self._node_embeddings(self.actor_gat, x, e))
 
     def critic(self, obs):
         x, e = self._inputs(obs)
-        return self.critic_out(self.critic_body(self._embed(self.critic_gat, x, e))).squeeze(-1)
+        return self._critic_readout(self._node_embeddings(self.critic_gat, x, e))
 
     def forward(self, obs):
         x, pos = self._inputs(obs)
         if self.config.fast_gat:
             ha, hc = dense_gat_pair(self.actor_gat, self.critic_gat, self.graph, x, pos,
                                     EDGE_SCALE)
-            ea, ec = F.elu(ha).mean(dim=1), F.elu(hc).mean(dim=1)
+            ha, hc = F.elu(ha), F.elu(hc)
         else:
-            ea, ec = self._embed(self.actor_gat, x, pos), self._embed(self.critic_gat, x, pos)
-        mean = self.actor_out(self.actor_body(ea))
-        value = self.critic_out(self.critic_body(ec))
-        return mean, value.squeeze(-1)
+            ha = self._node_embeddings(self.actor_gat, x, pos)
+            hc = self._node_embeddings(self.critic_gat, x, pos)
+        return self._actor_readout(ha), self._critic_readout(hc)
 
     @torch.no_grad()
     def attention(self, obs: Tensor) -> Tensor:
@@ -226,13 +312,14 @@ def make_actor_critic(method: str, body, task: str, config: PolicyConfig | None 
                       seed: int | None = None) -> ActorCritic:
     """A freshly initialised actor-critic of ``method`` for ``body`` on ``task``.
 
-    With ``seed`` the initial weights depend on it alone (the global torch RNG is untouched).
+    With ``seed`` the initial weights depend on it alone (the global torch RNG is untouched),
+    in any process: they are drawn on one thread (see ``pinned_threads``).
     """
     check_method(method)
     body = check_body(body)
     config = config or PolicyConfig()
     layout, node_dim, num_act = describe(task, body)
-    with torch.random.fork_rng(devices=[]):
+    with torch.random.fork_rng(devices=[]), pinned_threads(1):
         if seed is not None:
             torch.manual_seed(int(seed))
         if method.startswith("gat"):
