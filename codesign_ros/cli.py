@@ -1,6 +1,7 @@
 """Command line.
 
     python -m codesign_ros run --task T --method M --config C --out DIR [--rerun MODE]
+    python -m codesign_ros evaluate WEIGHTS.safetensors... [--task T] [--seed S] [--rerun MODE]
     python -m codesign_ros plot RUN_DIR... --out FIG [--gallery GALLERY]
     python -m codesign_ros replay FILE.mcap [--rate R] [--loop] [--start S] [--rerun] ...
 """
@@ -34,6 +35,62 @@ def _run(args) -> int:
     print(json.dumps({k: summary[k] for k in ("task", "method", "seed", "generations",
                                               "robots_trained", "best_fitness")}))
     return 0
+
+
+def _evaluate(args) -> int:
+    for path in args.weights:
+        _evaluate_one(path, args)
+    return 0
+
+
+def _evaluate_one(path: str, args) -> None:
+    from . import weights
+    from .envs import describe
+    from .ppo import evaluate_policy
+    try:
+        with open(path, "rb") as fh:
+            blob = fh.read()
+    except OSError as exc:
+        raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    try:
+        model = weights.from_bytes(blob)
+        meta = weights.read_metadata(blob)
+    except weights.WeightsError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    trained_on = model.task
+    if args.task is not None and args.task != trained_on:
+        try:
+            layout, node_dim, _ = describe(args.task, model.body)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+        fits = node_dim == model.node_dim if model.obs_kind == "graph" else \
+            layout.dim == model.obs_dim
+        if not fits:
+            raise ConfigError(f"{path} was trained on {trained_on}; its observations do not "
+                              f"fit {args.task}")
+        model.task = args.task
+    seed = args.seed if args.seed is not None else meta.get("eval_seed")
+    if seed is None:
+        raise ConfigError(f"{path} names no evaluation seed (eval_seed); give --seed")
+    seed = int(seed)
+    action_mode = meta.get("action_mode", "centered")
+    ret, steps = evaluate_policy(model, seed, action_mode, int(meta.get("torch_threads", 1)))
+    recorded = meta.get("fitness")
+    note = ""
+    if recorded is not None and model.task == trained_on and args.seed is None:
+        note = "  recorded fitness: the same" if float(recorded) == ret else \
+            f"  recorded fitness {recorded}: DIFFERENT"
+    print(f"{path}: return {ret!r}  ({model.task}, {model.method}, body {meta['body']}, "
+          f"seed {seed}, {steps} steps){note}", flush=True)
+    if args.rerun != "off":
+        from pathlib import Path
+
+        from .viz import RunViz
+        rrd = Path(args.rerun_file) if args.rerun_file and len(args.weights) == 1 \
+            else Path(path).with_suffix(".rrd")
+        with RunViz(rrd.parent, args.rerun, args.rerun_url, rrd=rrd) as viz:
+            viz.log_rollout(model, name=Path(path).stem, seed=seed, action_mode=action_mode)
+        print(f"rerun: wrote {rrd}", flush=True)
 
 
 def _plot(args) -> int:
@@ -78,6 +135,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rerun-url", help="viewer for --rerun connect "
                                          "(default rerun+http://127.0.0.1:9876/proxy)")
     run.set_defaults(func=_run)
+    ev = sub.add_parser("evaluate", help="play one deterministic episode of each saved robot "
+                                         "(robots/<id>.safetensors, best.safetensors) and "
+                                         "print its return")
+    ev.add_argument("weights", metavar="WEIGHTS", nargs="+",
+                    help=".safetensors files of codesign_ros")
+    ev.add_argument("--task", help="another EvoGym task with the same observations "
+                                   "(default: the one in the file)")
+    ev.add_argument("--seed", type=int, help="episode seed (default: the file's eval_seed, "
+                                             "the robot's own evaluation episode)")
+    ev.add_argument("--rerun", choices=("off", "save", "spawn", "connect"), default="off",
+                    help="also show the episode in Rerun: save writes --rerun-file, spawn "
+                         "starts a viewer, connect streams to --rerun-url")
+    ev.add_argument("--rerun-file", help="the .rrd written for a single WEIGHTS (default: "
+                                         "each WEIGHTS with .rrd)")
+    ev.add_argument("--rerun-url", help="viewer for --rerun connect")
+    ev.set_defaults(func=_evaluate)
     plot = sub.add_parser("plot", help="figures of run folders: best fitness per generation "
                                        "(mean +- std per method) and a gallery of best bodies")
     plot.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders (--out of run)")

@@ -42,6 +42,9 @@ from .ppo import PPOConfig, TrainResult, derive_seed, evaluation_seed, train_ppo
 from .simulation import LocalEnvs
 
 CHECKPOINT_VERSION = 1
+# Header keys of a trained robot's weights that let `python -m codesign_ros evaluate` replay the
+# evaluation that earned its fitness (the weights are the snapshot of that evaluation).
+REPLAY_KEYS = ("fitness", "eval_update", "eval_seed", "action_mode", "torch_threads")
 _TAG_INIT, _TAG_BREED, _TAG_TRAIN, _TAG_WEIGHTS = 11, 12, 13, 14
 
 
@@ -104,7 +107,8 @@ def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
               should_stop: Callable[[], bool] | None = None,
               make_envs: Callable | None = None) -> JobResult:
     """Train one robot: PPO from the job's initial weights, seeded by the job alone
-    (``make_envs``: where it simulates, see train_ppo)."""
+    (``make_envs``: where it simulates, see train_ppo). The result's weights are those of the
+    robot's best evaluation, with REPLAY_KEYS in their header."""
     if job.init_weights is not None:
         model = weights.from_bytes(job.init_weights)
         if body_hash(model.body) != job.body:
@@ -116,7 +120,11 @@ def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
                                   PolicyConfig(**cfg), seed=job.init_seed)
     res: TrainResult = train_ppo(model, job.task, job.ppo, job.seed, on_eval=on_eval,
                                  should_stop=should_stop, make_envs=make_envs or LocalEnvs)
-    blob = weights.to_bytes(model, {"job_id": job.job_id, "robot_id": str(job.robot_id)})
+    # the model now holds the weights of its best evaluation, the one that gave its fitness
+    blob = weights.to_bytes(model, {
+        "job_id": job.job_id, "robot_id": str(job.robot_id), "fitness": repr(res.fitness),
+        "eval_update": res.best_update, "eval_seed": evaluation_seed(job.seed),
+        "action_mode": job.ppo.action_mode, "torch_threads": job.ppo.torch_threads})
     return JobResult(job.job_id, job.robot_id, float(res.fitness), float(res.initial_return),
                      res.curve, res.env_steps, res.sim_steps, res.wall_time, blob)
 

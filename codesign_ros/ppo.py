@@ -10,7 +10,9 @@ from the critic; GAE(gamma, lambda) gives advantages; then ``update_epochs`` pas
 
 with Adam and gradient-norm clipping. Every ``eval_interval`` updates (and before the first) the
 deterministic policy (the Gaussian mean) plays one full-length episode; the robot's fitness is
-the best of these evaluation returns.
+the best of these evaluation returns, and the model ends holding the weights (normaliser
+included) of that best evaluation, as EvoGym keeps the controller of its best evaluation: what a
+robot saves, publishes and passes on is the policy that earned its fitness.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ import torch
 from torch import nn
 
 from .envs import ACTION_MODES
-from .policies import ActorCritic
+from .policies import ActorCritic, pinned_threads
 from .simulation import LOG_SQRT_2PI, EnvSpec, LocalEnvs, TrainingCancelled, derive_seed
 from .simulation import log_prob as _log_prob
 
@@ -113,6 +115,8 @@ class TrainResult:
     """all simulator steps, evaluations included"""
     wall_time: float = 0.0
     """seconds"""
+    best_update: int = 0
+    """the update whose evaluation gave the fitness (the weights the model ends with)"""
 
 
 class _RewardScaler:
@@ -139,6 +143,23 @@ def evaluate(model: ActorCritic, env, seed: int) -> tuple[float, int]:
     return env.evaluate(model, seed)
 
 
+def evaluate_policy(model: ActorCritic, seed: int, action_mode: str = "centered",
+                    threads: int = 1, episode_steps: int | None = None) -> tuple[float, int]:
+    """(return, steps) of one episode of ``model``'s deterministic policy on its own task and
+    body, in a fresh environment reset with ``seed``, on ``threads`` torch threads: exactly the
+    evaluation training made when the seed, action mode and thread count are training's."""
+    env = LocalEnvs(EnvSpec(model.task, model.body.tolist(), 1, model.obs_kind, action_mode,
+                            episode_steps))
+    was_training = model.training
+    model.eval()
+    try:
+        with pinned_threads(threads):
+            return evaluate(model, env, seed)
+    finally:
+        model.train(was_training)
+        env.close()
+
+
 def evaluation_seed(seed: int) -> int:
     """The episode seed of a training run's deterministic evaluations."""
     return derive_seed(seed, 3)
@@ -150,18 +171,15 @@ def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
               should_stop: Callable[[], bool] | None = None,
               make_envs: Callable[[EnvSpec], object] = LocalEnvs) -> TrainResult:
     """Train ``model`` in place with PPO on ``task``; the result depends only on ``seed``.
+    The model ends holding the weights of its best evaluation (``TrainResult.best_update``).
 
     ``on_eval`` is called with each curve entry as it is measured (progress reports);
     ``should_stop`` is polled every environment step and ends training with TrainingCancelled;
     ``make_envs`` builds the environment batches from their EnvSpec (in this process by
     default; a remote simulator bridge gives the same result).
     """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(cfg.torch_threads)
-    try:
+    with pinned_threads(cfg.torch_threads):
         return _train(model, task, cfg, seed, on_eval, episode_steps, should_stop, make_envs)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop, make_envs):
@@ -188,6 +206,7 @@ def _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start):
     ep_return = np.zeros(cfg.num_envs)
     recent: list[float] = []
     result = TrainResult(fitness=-math.inf, initial_return=math.nan)
+    best_state: dict = {}
     sim_steps = 0
 
     def run_eval(update: int):
@@ -198,7 +217,9 @@ def _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start):
         sim_steps += steps
         if update == 0:
             result.initial_return = ret
-        result.fitness = max(result.fitness, ret)
+        if not best_state or ret > result.fitness or math.isnan(result.fitness):
+            result.fitness, result.best_update = ret, update
+            best_state.update({k: v.detach().clone() for k, v in model.state_dict().items()})
         entry = {"update": update, "env_steps": update * cfg.batch_size, "eval_return": ret,
                  "train_return": float(np.mean(recent[-10:])) if recent else None}
         result.curve.append(entry)
@@ -247,27 +268,43 @@ def _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start):
         model.update_normalizer(obs_buf)  # statistics of this rollout serve the next one
         if update % cfg.eval_interval == 0 or update == cfg.num_updates:
             run_eval(update)
+    model.load_state_dict(best_state)
     result.env_steps = cfg.num_updates * cfg.batch_size
     result.sim_steps = sim_steps
     result.wall_time = time.perf_counter() - start
     return result
 
 
+@torch.no_grad()
+def gae(rewards, values, dones, next_value, next_done, gamma: float, lam: float):
+    """Generalised advantage estimation over one rollout (CleanRL's form).
+
+    rewards, values [n, b]; dones[t] [n, b] = 1 where the observation at step t began a new
+    episode (so step t-1 ended one); next_value, next_done [b] for the step after the rollout.
+
+        delta_t = r_t + gamma V_{t+1} (1 - d_{t+1}) - V_t
+        A_t     = delta_t + gamma lam (1 - d_{t+1}) A_{t+1}
+
+    Returns (advantages, returns = advantages + values), both [n, b].
+    """
+    n = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(next_value)
+    for t in reversed(range(n)):
+        if t == n - 1:
+            not_done, nv = 1.0 - next_done, next_value
+        else:
+            not_done, nv = 1.0 - dones[t + 1], values[t + 1]
+        delta = rewards[t] + gamma * nv * not_done - values[t]
+        last = delta + gamma * lam * not_done * last
+        adv[t] = last
+    return adv, adv + values
+
+
 def _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf, rew_buf, done_buf,
             val_buf, next_value, next_done):
-    n = cfg.num_steps
-    with torch.no_grad():
-        adv = torch.zeros_like(rew_buf)
-        last = torch.zeros(cfg.num_envs)
-        for t in reversed(range(n)):
-            if t == n - 1:
-                not_done, nv = 1.0 - next_done, next_value
-            else:
-                not_done, nv = 1.0 - done_buf[t + 1], val_buf[t + 1]
-            delta = rew_buf[t] + cfg.gamma * nv * not_done - val_buf[t]
-            last = delta + cfg.gamma * cfg.gae_lambda * not_done * last
-            adv[t] = last
-        returns = adv + val_buf
+    adv, returns = gae(rew_buf, val_buf, done_buf, next_value, next_done, cfg.gamma,
+                       cfg.gae_lambda)
     flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
     b_obs, b_act, b_logp = flat(obs_buf), flat(act_buf), flat(logp_buf)
     b_adv, b_ret, b_val = flat(adv), flat(returns), flat(val_buf)

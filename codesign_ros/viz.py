@@ -214,19 +214,21 @@ def _blueprint(population_eye: tuple[float, float, float] | None,
 class RunViz:
     """The Rerun view of one run folder: ``save`` writes <out_dir>/run.rrd; ``spawn`` also starts
     a viewer and streams to it, ``connect`` streams to the viewer at ``url`` (default
-    rerun+http://127.0.0.1:9876/proxy); ``off`` does nothing. A resumed run's file is written
-    again from the start (``sync`` replays generations.jsonl).
+    rerun+http://127.0.0.1:9876/proxy); ``off`` does nothing. ``rrd`` names another file to
+    write. A resumed run's file is written again from the start (``sync`` replays
+    generations.jsonl).
 
         with RunViz("runs/x", "save") as viz:
             viz.log_generation(report, "Walker-v0", "gat-local")
     """
 
-    def __init__(self, out_dir, mode: str = "save", url: str | None = None):
+    def __init__(self, out_dir, mode: str = "save", url: str | None = None,
+                 rrd: Path | None = None):
         if mode not in MODES:
             raise ValueError(f"rerun mode must be one of {', '.join(MODES)}, got {mode!r}")
         self.out = Path(out_dir)
         self.mode = mode
-        self.path = None if mode == "off" else self.out / RRD_NAME
+        self.path = None if mode == "off" else Path(rrd) if rrd else self.out / RRD_NAME
         self.logged: set[int] = set()          # generations logged
         self._slots = 0                        # population slots drawn last
         self._pop_eye = None
@@ -234,7 +236,8 @@ class RunViz:
         self._series: set[str] = set()         # fitness series given their style
         self.rec = None
         if mode != "off":
-            rid = str(uuid.uuid5(uuid.NAMESPACE_URL, self.out.resolve().as_uri()))
+            named = Path(rrd) if rrd else self.out  # a run's recording, or a file of its own
+            rid = str(uuid.uuid5(uuid.NAMESPACE_URL, named.resolve().as_uri()))
             self.rec = _open_stream(rid, mode, self.path, url)
             self.rec.send_recording_name(self.out.name)
 

@@ -41,6 +41,31 @@ def test_fitness_is_the_best_evaluation_and_counts_every_sim_step():
     assert res.sim_steps == res.env_steps + 3 * 300  # three full Thrower-v0 episodes
 
 
+@pytest.mark.parametrize("method", ["mlp", "gat-local"])
+def test_the_model_ends_with_the_weights_of_its_best_evaluation(method):
+    # fitness is the best evaluation: the weights kept are the snapshot taken there (normaliser
+    # included), not the ones PPO ends with
+    model = make_actor_critic(method, WALKER, "Thrower-v0", seed=0)
+    snapshots = {}
+
+    def keep(entry):
+        snapshots[entry["update"]] = {k: v.clone() for k, v in model.state_dict().items()}
+
+    cfg = PPOConfig(num_steps=16, num_envs=2, num_minibatches=2, update_epochs=2,
+                    num_updates=6, eval_interval=1, learning_rate=3e-3)
+    res = train_ppo(model, "Thrower-v0", cfg, seed=4, on_eval=keep)
+    returns = {c["update"]: c["eval_return"] for c in res.curve}
+    assert returns[res.best_update] == res.fitness == max(returns.values())
+    assert res.best_update < cfg.num_updates  # for this seed (so snapshot != last weights)
+    final = model.state_dict()
+    for name, value in snapshots[res.best_update].items():
+        assert torch.equal(final[name], value), name
+    # and they are not simply the last weights: the snapshots differ from update to update
+    assert not torch.equal(snapshots[6]["log_std"], snapshots[0]["log_std"])
+    from codesign_ros.ppo import evaluate_policy, evaluation_seed
+    assert evaluate_policy(model, evaluation_seed(4))[0] == res.fitness
+
+
 @pytest.mark.parametrize("kw, why", [
     ({"num_minibatches": 3}, "divisible"),
     ({"num_envs": 0}, "num_envs must be >= 1"),

@@ -20,7 +20,7 @@ from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
 from .. import weights
-from ..evolution import Job, train_job
+from ..evolution import REPLAY_KEYS, Job, train_job
 from ..ppo import PPOConfig, TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
 from .common import (GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, declare,
@@ -156,8 +156,10 @@ class TrainerWorker(Node):
             res = train_job(job, on_eval=on_eval, should_stop=self.stopping.is_set,
                             make_envs=make_envs)
             model = weights.from_bytes(res.weights)
+            replay = {k: v for k, v in weights.read_metadata(res.weights).items()
+                      if k in REPLAY_KEYS}
             blob = weights.to_bytes(model, {
-                "schema": "codesign_ros/result_meta/1", "job_id": job.job_id,
+                **replay, "schema": "codesign_ros/result_meta/1", "job_id": job.job_id,
                 "robot_id": job.robot_id, "method": job.method, "fitness": repr(res.fitness),
                 "initial_return": repr(res.initial_return), "curve": json.dumps(res.curve),
                 "env_steps": res.env_steps, "sim_steps": res.sim_steps,
