@@ -9,11 +9,12 @@ compute. Those folders are run folders for `python -m codesign_ros plot`.
 
 The jump-start of a child is measured in pairs: its initial policy (inherited, or fresh for
 `mlp`) against the fresh policy the same job would have started from without a parent (the
-job's init seed, the same evaluation episode). That fresh start is run here through train_job up to its first evaluation (seconds per
-child), the worker's own code path. For `mlp` the two are the same policy, which measures the
-pairing's error: a fresh process reproduces a worker's value to the bit, but in one process
-that runs many jobs the simulator's results move slightly with what it ran before (up to
-0.0015 on Thrower-v0 and 0.06 on Carrier-v1 in the README's runs).
+job's init seed, the same evaluation episode). That fresh start is run here through train_job
+up to its first evaluation (seconds per child), the worker's own code path. For `mlp` the two
+are the same policy, so its jump-start must be exactly 0. (Runs made before policies were built
+on one thread, commit "pinned_threads", were not: a worker built its policies on the machine's
+thread count, the summary on one, and the last bits of the weights differed; the simulator grew
+them into up to 0.0015 on Thrower-v0 and 0.06 on Carrier-v1.)
 
 OUT/summary.md and OUT/summary.json hold three tables: final best fitness per method and task
 (mean +- std over seeds, with the paper's numbers), the jump-start per method, and compute.
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -39,7 +41,7 @@ PAPER = {"Thrower-v0": {"gat-local": 6.258, "gat-global": 6.079, "mlp-transfer":
                         "mlp": 3.353}}
 SMALL_FILES = ("config.json", "generations.jsonl", "best.json", "driver.json")
 COLUMNS = ("id", "parent", "born", "body", "fitness", "initial_return", "fresh_initial_return",
-           "parent_fitness", "env_steps", "sim_steps", "wall_s")
+           "fresh_key", "parent_fitness", "env_steps", "sim_steps", "wall_s")
 
 
 class _InitialReturn(Exception):
@@ -65,9 +67,19 @@ def fresh_initial_return(config: dict, robot_id: int, body: str) -> float:
     raise RuntimeError(f"robot {robot_id}: training reported no update-0 evaluation")
 
 
+def fresh_key(config: dict, robot_id: int, body: str) -> str:
+    """What a fresh start's return depends on: the job's task, method, PPO and policy settings,
+    its seeds (from the run seed and robot id) and the body. A cached return is reused only
+    under the same key."""
+    job = {k: config[k] for k in ("task", "method", "seed", "ppo", "policy")}
+    job.update(robot_id=robot_id, body=body)
+    return hashlib.sha256(json.dumps(job, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def robot_rows(run: Path, config: dict, cached: dict[int, dict]) -> list[dict]:
     """One row per trained robot of the run folder ``run``; fresh returns from ``cached``
-    (the rows of an earlier summary) where they are for the same body, else evaluated."""
+    (the rows of an earlier summary) where they are for the same job (``fresh_key``), else
+    evaluated."""
     born = {}
     for line in (run / "generations.jsonl").read_text().splitlines():
         for r in json.loads(line)["robots"]:
@@ -77,9 +89,10 @@ def robot_rows(run: Path, config: dict, cached: dict[int, dict]) -> list[dict]:
     for i, r in sorted(born.items()):
         saved = json.loads((run / "robots" / f"{i}.json").read_text())
         old = cached.get(i, {})
+        key = fresh_key(config, i, r["body"])
         if r["parent"] is None:
             fresh = r["initial_return"]   # a fresh robot's initial policy is the fresh policy
-        elif old.get("body") == r["body"] and old.get("fresh_initial_return") not in (None, ""):
+        elif old.get("fresh_key") == key and old.get("fresh_initial_return") not in (None, ""):
             fresh = float(old["fresh_initial_return"])
         else:
             fresh = fresh_initial_return(config, i, r["body"])
@@ -87,6 +100,7 @@ def robot_rows(run: Path, config: dict, cached: dict[int, dict]) -> list[dict]:
         rows.append({"id": i, "parent": "" if parent is None else parent, "born": r["born"],
                      "body": r["body"], "fitness": r["fitness"],
                      "initial_return": r["initial_return"], "fresh_initial_return": fresh,
+                     "fresh_key": key,
                      "parent_fitness": "" if parent is None else fitness[int(parent)],
                      "env_steps": saved["env_steps"], "sim_steps": saved["sim_steps"],
                      "wall_s": round(saved["wall_time"], 2)})

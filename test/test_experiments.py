@@ -39,15 +39,12 @@ def _rows(folder: Path) -> list[dict]:
 
 def test_the_fresh_start_of_a_child_is_reproduced(summarized):
     # mlp children start fresh, so re-running the job's fresh start must give their recorded
-    # initial return: the pairing behind the jump-start is the real one. Not to the bit: the
-    # simulator's results move in the last digits with what the process simulated before
-    # (measured here: 6e-10; in the README's runs up to 0.0015 on Thrower-v0)
+    # initial return to the bit: the pairing behind the jump-start is the real one
     rows = _rows(summarized / "Thrower-v0" / "mlp-seed3")
     kids = [r for r in rows if r["parent"]]
     assert len(rows) == 5 and kids
     for r in kids:
-        assert float(r["fresh_initial_return"]) == pytest.approx(float(r["initial_return"]),
-                                                                  abs=1e-6)
+        assert float(r["fresh_initial_return"]) == float(r["initial_return"])
     gat = [r for r in _rows(summarized / "Thrower-v0" / "gat-local-seed3") if r["parent"]]
     assert gat and all(r["fresh_initial_return"] != "" for r in gat)
 
@@ -60,7 +57,6 @@ def test_summary_tables_and_exported_run_folders(summarized):
         assert by[method]["final_best"] == [run.best_fitness[-1]]
         assert by[method]["paper"] is not None
     jump = {j["method"]: j for j in data["jump_start"]}
-    assert jump["mlp"]["jump_start"] == pytest.approx([0.0] * jump["mlp"]["children"],
-                                                      abs=1e-6)
+    assert jump["mlp"]["jump_start"] == [0.0] * jump["mlp"]["children"]
     md = (summarized / "summary.md").read_text()
     assert "| Thrower-v0 | gat-local | 1 |" in md and "6.258" in md
