@@ -13,7 +13,7 @@ from codesign_ros.graph import build_graph
 from codesign_ros.morphology import random_body
 from codesign_ros.nodes.sim_client import BridgeClient, BridgeError, RemoteEnvs
 from codesign_ros.nodes.views import from_matrix
-from codesign_ros.policies import make_actor_critic
+from codesign_ros.policies import PolicyConfig, make_actor_critic
 from codesign_ros.ppo import PPOConfig, train_ppo
 from codesign_ros.simulation import EnvSpec, LocalEnvs
 from codesign_ros.wire import encode_tensors
@@ -34,14 +34,18 @@ def _client(**kw):
     return BridgeClient("test_sim_client", ["sim1"], **kw)
 
 
-@pytest.mark.parametrize("method", ["mlp", "gat-local"])
-def test_training_through_the_bridge_equals_training_in_process(bridge, ros_here, method):
+@pytest.mark.parametrize("method, policy", [("mlp", {}), ("gat-local", {}),
+                                            ("gat-local", {"actor_head": "shared",
+                                                           "node_norm": "node"})])
+def test_training_through_the_bridge_equals_training_in_process(bridge, ros_here, method,
+                                                                 policy):
     body = random_body((4, 4), np.random.default_rng(4))
     client = _client()
     try:
         results = []
         for make_envs in (LocalEnvs, lambda spec: RemoteEnvs(client, spec, robot_id=1)):
-            model = make_actor_critic(method, body, "Thrower-v0", seed=3)
+            model = make_actor_critic(method, body, "Thrower-v0", PolicyConfig(**policy),
+                                      seed=3)
             res = train_ppo(model, "Thrower-v0", TINY, seed=11, episode_steps=40,
                             make_envs=make_envs)
             results.append((res.fitness, res.curve, res.sim_steps,

@@ -32,6 +32,8 @@ def test_paper_config_gives_pusher_its_larger_budget():
     ("body_shape: [5]\n", "body_shape"),
     ("[1, 2]\n", "must hold a mapping"),
     ("task: [unclosed\n", "not valid YAML"),
+    ("policy:\n  actor_head: columns\n", "policy.actor_head must be one of"),
+    ("policy:\n  node_norm: batch\n", "policy.node_norm must be one of"),
 ])
 def test_malformed_configs_name_the_problem(tmp_path, text, why):
     path = tmp_path / "bad.yaml"

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import os
 import signal
@@ -36,9 +37,13 @@ def _check_run(out, cfg):
     return lines
 
 
-@pytest.mark.parametrize("method", ["gat-local", "gat-global", "mlp-transfer", "mlp"])
-def test_a_smoke_codesign_runs_to_the_end(method, tmp_path):
+@pytest.mark.parametrize("method, policy", [
+    ("gat-local", {}), ("gat-global", {}), ("mlp-transfer", {}), ("mlp", {}),
+    ("gat-local", {"actor_head": "shared", "node_norm": "node"}),
+    ("gat-global", {"actor_head": "shared"})])
+def test_a_smoke_codesign_runs_to_the_end(method, policy, tmp_path):
     cfg = load_config(SMOKE, method=method)
+    cfg = cfg.replace(policy=dataclasses.replace(cfg.policy, **policy))
     summary = run_codesign(cfg, tmp_path)
     assert summary["finished"] and summary["robots_trained"] == cfg.budget
     lines = _check_run(tmp_path, cfg)

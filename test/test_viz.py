@@ -105,6 +105,22 @@ def test_a_gat_rollout_is_drawn_step_by_step_with_its_attention(saved_run):
                    if p.startswith("/rollout/"))
 
 
+def test_evaluate_shows_a_shared_head_robot_in_rerun_with_its_attention(tmp_path):
+    from codesign_ros import weights
+    from codesign_ros.policies import PolicyConfig
+    model = make_actor_critic("gat-local", np.array([[3, 3, 3], [3, 0, 3]]), "Walker-v0",
+                              PolicyConfig(actor_head="shared", node_norm="node"), seed=1)
+    weights.save(model, tmp_path / "robot.safetensors")
+    out = subprocess.run([sys.executable, "-m", "codesign_ros", "evaluate",
+                          str(tmp_path / "robot.safetensors"), "--seed", "3", "--rerun", "save"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rrd = tmp_path / "robot.rrd"
+    _verify(rrd)
+    entities = _entities(rrd)
+    assert entities["/rollout/robot/attention"]["rows"] == entities["/rollout/robot/return"]["rows"]
+
+
 def test_the_run_command_saves_its_generations_and_the_best_robot(tmp_path):
     from codesign_ros.cli import main
     args = ["run", "--config", str(SMOKE), "--task", "Walker-v0", "--out"]
