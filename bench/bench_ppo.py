@@ -18,7 +18,7 @@ import time
 import numpy as np
 import torch
 
-from codesign_ros.policies import make_actor_critic
+from codesign_ros.policies import PolicyConfig, make_actor_critic
 from codesign_ros.ppo import PPOConfig, train_ppo
 
 BODY = np.array([[3, 3, 3, 3, 3],
@@ -26,6 +26,10 @@ BODY = np.array([[3, 3, 3, 3, 3],
                  [3, 3, 0, 3, 3],
                  [3, 3, 0, 3, 3],
                  [3, 3, 0, 3, 3]])
+
+
+# the controllers timed: the MLP, and the GAT with each actor head (gat-local: the paper's rows)
+CONTROLLERS = {"mlp": {}, "gat-local": {}, "gat-local/shared": {"actor_head": "shared"}}
 
 
 class SimStepTimer:
@@ -64,8 +68,9 @@ def main(argv=None) -> dict:
         "machine": f"{platform.node()} {platform.machine()}, torch {torch.__version__}, 1 thread",
         "task": args.task, "updates": args.updates,
     }
-    for method in ("mlp", "gat-local"):
-        model = make_actor_critic(method, BODY, args.task, seed=0)
+    for method, policy in CONTROLLERS.items():
+        model = make_actor_critic(method.split("/")[0], BODY, args.task, PolicyConfig(**policy),
+                                  seed=0)
         with SimStepTimer() as timer:
             res = train_ppo(model, args.task, cfg, seed=0)
         assert timer.calls == res.sim_steps
@@ -81,4 +86,5 @@ if __name__ == "__main__":
     r = main()
     print(json.dumps(r, indent=1))
     print(f"PPO wall / bare sim on {r['task']}:  MLP {r['mlp_ratio']:.3f} (target <= 1.15)   "
-          f"GAT {r['gat-local_ratio']:.3f} (target <= 1.3)")
+          f"GAT rows {r['gat-local_ratio']:.3f}, GAT shared {r['gat-local/shared_ratio']:.3f} "
+          f"(target <= 1.3)")

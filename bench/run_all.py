@@ -39,7 +39,10 @@ def main():
     r = results
     rows = [
         ("PPO wall / bare sim, MLP (Thrower-v0)", r["ppo"]["mlp_ratio"], "<= 1.15"),
-        ("PPO wall / bare sim, GAT (Thrower-v0)", r["ppo"]["gat-local_ratio"], "<= 1.3"),
+        ("PPO wall / bare sim, GAT rows head (Thrower-v0)", r["ppo"]["gat-local_ratio"],
+         "<= 1.3"),
+        ("PPO wall / bare sim, GAT shared head (Thrower-v0)",
+         r["ppo"]["gat-local/shared_ratio"], "<= 1.3"),
     ]
     for b in (4, 128, 512):
         g = r["gat"][f"batch_{b}"]
