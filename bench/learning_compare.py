@@ -7,8 +7,9 @@ Every (task, variant, body, seed) trains one robot from a fresh policy with the 
 settings for --updates updates (512 env steps each) and evaluates the deterministic policy (the
 Gaussian mean, what fitness measures) at updates 0, --every, 2 --every, ... Bodies: the
 two-legged walker of the learning test and --random-bodies random 5x5 bodies (the same for every
-task and variant). Each run writes one JSON file under OUT/runs/, and a run whose file exists is
-not repeated, so an interrupted benchmark resumes; runs are ordered seed by seed, so a partial
+task and variant). Each run writes one JSON file under OUT/runs/ (and the trained robot's
+weights beside it, git-ignored: the parents of experiments/transfer.py), and a run whose JSON
+exists is not repeated, so an interrupted benchmark resumes; runs are ordered seed by seed, so a partial
 benchmark holds whole seeds. The summary prints, per task and variant, the mean and std over
 bodies x seeds of the deterministic return at each evaluation, and the ratio of the mean at the
 last update to the MLP's, and writes OUT/summary.md and summary.json.
@@ -58,9 +59,10 @@ def train_one(spec: dict) -> dict:
     """One robot: fresh policy, PPO, the curve of deterministic returns. Writes spec['path']."""
     import torch
 
+    from codesign_ros import weights
     from codesign_ros.fsutil import atomic_write_json
     from codesign_ros.policies import PolicyConfig, make_actor_critic
-    from codesign_ros.ppo import PPOConfig, derive_seed, train_ppo
+    from codesign_ros.ppo import PPOConfig, derive_seed, evaluation_seed, train_ppo
     torch.set_num_threads(1)
     method, overrides = VARIANTS[spec["variant"]]
     body = np.array(spec["body_array"])
@@ -68,6 +70,11 @@ def train_one(spec: dict) -> dict:
                               seed=derive_seed(spec["seed"], 7))
     cfg = PPOConfig(num_updates=spec["updates"], eval_interval=spec["every"])
     res = train_ppo(model, spec["task"], cfg, seed=spec["seed"])
+    # the trained robot (its best evaluation's weights), a parent for experiments/transfer.py
+    weights.save(model, Path(spec["path"]).with_suffix(".safetensors"), {
+        "fitness": repr(res.fitness), "eval_update": res.best_update,
+        "eval_seed": evaluation_seed(spec["seed"]), "action_mode": cfg.action_mode,
+        "torch_threads": cfg.torch_threads})
     result = {k: spec[k] for k in ("task", "variant", "body", "seed", "updates", "every")}
     result.update(method=method, policy=overrides, body_rows=body.tolist(),
                   curve=[[e["update"], e["eval_return"]] for e in res.curve],

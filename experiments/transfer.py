@@ -1,95 +1,165 @@
 """The transfer experiment: does an inherited policy give a mutated child a head start?
 
-For one task: a few parent bodies are trained well (GAT-Local and MLP, the same budget each);
-each parent is mutated into several children, and every child is fine-tuned with the same small
-budget from four starts:
+    python bench/learning_compare.py          # trains the parents (60 PPO updates each)
+    python experiments/transfer.py [--tasks Walker-v0,Carrier-v1] [--children 3] [--jobs 2]
 
-    gat-mapweights  the parent's GAT policy through MapWeights (the paper's method)
-    gat-scratch     a fresh GAT policy
-    mlp-transfer    the parent's MLP policy through the Harada & Iba transfer
-    mlp-scratch     a fresh MLP policy (EvoGym's baseline)
+Parents are the robots bench/learning_compare.py trained: for every task and controller variant,
+each body x seed it ran, with the weights of its best evaluation (what a co-design robot keeps
+and passes on). Each parent body is mutated into --children children, the same children for
+every variant. For every child and variant two policies play the same deterministic episode:
 
-The deterministic evaluation return before fine-tuning is the jump-start; the curve after is
-the learning speed. Everything is seeded; the JSON written holds every curve.
+    inherited   the parent's weights mapped to the child: MapWeights for the GAT variants, the
+                Harada & Iba transfer for the MLP (inheritance.map_weights)
+    fresh       a fresh policy of the same controller for the child's body (what the child
+                would start from without a parent; its seed also draws MapWeights' new rows)
 
-    python experiments/transfer.py --task Thrower-v0 --out results/transfer
+and the paired jump-start is inherited - fresh. OUT/<task>.json keeps every child;
+OUT/summary.md and summary.json give, per task and variant, the mean jump-start and a 95%
+t-interval over parents (each parent's children averaged first: children of one parent share
+its policy, so they are not independent samples), the share of children with a positive
+jump-start, and the parents' mean fitness.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import multiprocessing as mp
+import sys
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from codesign_ros.fsutil import atomic_write_json
-from codesign_ros.inheritance import map_weights
-from codesign_ros.morphology import body_hash, mutate, random_body
-from codesign_ros.policies import make_actor_critic
-from codesign_ros.ppo import PPOConfig, derive_seed, train_ppo
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+from learning_compare import VARIANTS  # noqa: E402
 
-ARMS = {"gat-mapweights": ("gat-local", True), "gat-scratch": ("gat-local", False),
-        "mlp-transfer": ("mlp-transfer", True), "mlp-scratch": ("mlp", False)}
+# two-sided 95% quantiles of Student's t for 1..30 degrees of freedom
+T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+        2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+        2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
 
 
-def _train(model, task, updates, every, seed):
-    res = train_ppo(model, task, PPOConfig(num_updates=updates, eval_interval=every), seed=seed)
-    return {"initial_return": res.initial_return, "fitness": res.fitness,
-            "curve": [(e["update"], e["eval_return"]) for e in res.curve],
-            "wall_s": round(res.wall_time, 1), "sim_steps": res.sim_steps}
+def interval95(values) -> tuple[float, float, float]:
+    """(mean, low, high): the mean and its 95% t-interval."""
+    v = np.asarray(values, dtype=np.float64)
+    m = float(v.mean())
+    if len(v) < 2:
+        return m, float("nan"), float("nan")
+    half = (T975[len(v) - 2] if len(v) - 1 <= len(T975) else 1.96) * v.std(ddof=1) / np.sqrt(len(v))
+    return m, m - half, m + half
+
+
+def _seed(*parts) -> int:
+    from codesign_ros.ppo import derive_seed
+    return derive_seed(*[p if isinstance(p, int) else zlib.crc32(str(p).encode()) for p in parts])
+
+
+def children_of(parent: dict, n: int) -> list[np.ndarray]:
+    """The mutated children of a parent body: a function of its body and seed alone."""
+    from codesign_ros.morphology import mutate
+    body = np.array(parent["body_rows"])
+    return [mutate(body, np.random.default_rng(_seed("child", parent["body"], parent["seed"], c)))
+            for c in range(n)]
+
+
+def jump_starts(unit: dict) -> dict:
+    """Every child of one parent: inherited and fresh returns on the same episode."""
+    import torch
+
+    from codesign_ros import weights
+    from codesign_ros.inheritance import map_weights
+    from codesign_ros.morphology import body_hash
+    from codesign_ros.policies import PolicyConfig, make_actor_critic
+    from codesign_ros.ppo import evaluate_policy
+    torch.set_num_threads(1)
+    parent = weights.load(unit["weights"])
+    meta = unit["parent"]
+    method, keys = VARIANTS[meta["variant"]]
+    body = np.array(meta["body_rows"])
+    out = []
+    for c, child_body in enumerate(children_of(meta, unit["children"])):
+        init = _seed("init", meta["body"], meta["seed"], c)
+        episode = _seed("episode", meta["body"], meta["seed"], c)
+        inherited = map_weights(parent, body, child_body, meta["task"], seed=init)
+        fresh = make_actor_critic(method, child_body, meta["task"], PolicyConfig(**keys),
+                                  seed=init)
+        r_inh, _ = evaluate_policy(inherited, episode)
+        r_fresh, _ = evaluate_policy(fresh, episode)
+        out.append({"child": c, "body": body_hash(child_body), "inherited": r_inh,
+                    "fresh": r_fresh, "jump_start": r_inh - r_fresh})
+    return {"task": meta["task"], "variant": meta["variant"], "parent_body": meta["body"],
+            "parent_seed": meta["seed"], "parent_fitness": max(v for _, v in meta["curve"]),
+            "children": out}
+
+
+def summarize(results: list[dict], tasks, variants) -> tuple[dict, str]:
+    summary, lines = {}, [
+        "| task | variant | parents | children | jump-start (mean over children) | 95% interval "
+        "(over parents) | children > 0 | inherited | fresh | parent fitness |",
+        "|---|---|---|---|---|---|---|---|---|---|"]
+    for task in tasks:
+        for variant in variants:
+            rs = [r for r in results if r["task"] == task and r["variant"] == variant]
+            if not rs:
+                continue
+            kids = [k for r in rs for k in r["children"]]
+            per_parent = [np.mean([k["jump_start"] for k in r["children"]]) for r in rs]
+            _, lo, hi = interval95(per_parent)
+            mean = float(np.mean([k["jump_start"] for k in kids]))
+            pos = float(np.mean([k["jump_start"] > 0 for k in kids]))
+            row = {"parents": len(rs), "children": len(kids), "jump_start": mean,
+                   "interval95": [lo, hi], "positive": pos,
+                   "inherited": float(np.mean([k["inherited"] for k in kids])),
+                   "fresh": float(np.mean([k["fresh"] for k in kids])),
+                   "parent_fitness": float(np.mean([r["parent_fitness"] for r in rs]))}
+            summary.setdefault(task, {})[variant] = row
+            lines.append(f"| {task} | {variant} | {len(rs)} | {len(kids)} | {mean:+.3f} | "
+                         f"[{lo:+.3f}, {hi:+.3f}] | {pos:.0%} | {row['inherited']:.3f} | "
+                         f"{row['fresh']:.3f} | {row['parent_fitness']:.3f} |")
+    return summary, "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--task", required=True)
-    ap.add_argument("--parents", type=int, default=2)
+    ap.add_argument("--tasks", default="Walker-v0,Carrier-v1")
+    ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--children", type=int, default=3, help="children per parent")
-    ap.add_argument("--parent-updates", type=int, default=80)
-    ap.add_argument("--parent-every", type=int, default=10)
-    ap.add_argument("--child-updates", type=int, default=10)
-    ap.add_argument("--child-every", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="results/transfer")
+    ap.add_argument("--parents", default=str(ROOT / "results" / "learning_compare" / "runs"),
+                    help="bench/learning_compare.py's runs folder")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", default=str(ROOT / "results" / "transfer"))
     args = ap.parse_args(argv)
-    torch.set_num_threads(1)
-    out = Path(args.out) / f"{args.task}.json"
-    result = {"task": args.task, "args": vars(args), "parents": []}
-    start = time.perf_counter()
-    for p in range(args.parents):
-        rng = np.random.default_rng(derive_seed(args.seed, 1, p))
-        body = random_body((5, 5), rng)
-        parent = {"body": body_hash(body), "models": {}, "children": []}
-        models = {}
-        for method in ("gat-local", "mlp"):
-            model = make_actor_critic(method, body, args.task, seed=derive_seed(args.seed, 2, p))
-            parent["models"][method] = _train(model, args.task, args.parent_updates,
-                                              args.parent_every, derive_seed(args.seed, 3, p))
-            models[method] = model
-            print(f"{args.task} parent {p} {method}: {parent['models'][method]['initial_return']:.3f}"
-                  f" -> {parent['models'][method]['fitness']:.3f} "
-                  f"({time.perf_counter() - start:.0f} s)", flush=True)
-        for c in range(args.children):
-            child_body = mutate(body, np.random.default_rng(derive_seed(args.seed, 4, p, c)))
-            child = {"body": body_hash(child_body), "arms": {}}
-            for arm, (method, inherit) in ARMS.items():
-                init_seed = derive_seed(args.seed, 5, p, c)
-                if inherit:  # MapWeights for the GAT, the Harada & Iba transfer for the MLP
-                    src = models["gat-local" if method == "gat-local" else "mlp"]
-                    model = map_weights(src, body, child_body, args.task, seed=init_seed)
-                else:
-                    model = make_actor_critic(method, child_body, args.task, seed=init_seed)
-                child["arms"][arm] = _train(model, args.task, args.child_updates,
-                                            args.child_every, derive_seed(args.seed, 6, p, c))
-            parent["children"].append(child)
-            line = "  ".join(f"{a} {v['initial_return']:.3f}->{v['fitness']:.3f}"
-                             for a, v in child["arms"].items())
-            print(f"{args.task} parent {p} child {c}: {line} ({time.perf_counter() - start:.0f} s)",
-                  flush=True)
-        result["parents"].append(parent)
-        result["wall_s"] = round(time.perf_counter() - start, 1)
-        atomic_write_json(out, result)  # partial results survive an interrupted run
-    return result
+    tasks, variants = args.tasks.split(","), args.variants.split(",")
+    units = []
+    for path in sorted(Path(args.parents).glob("*/*/*.json")):
+        meta = json.loads(path.read_text())
+        blob = path.with_suffix(".safetensors")
+        if meta["task"] in tasks and meta["variant"] in variants and blob.exists():
+            units.append({"parent": meta, "weights": str(blob), "children": args.children})
+    if not units:
+        sys.exit(f"no trained parents under {args.parents}: run bench/learning_compare.py")
+    print(f"{len(units)} parents, {args.children} children each", flush=True)
+    start, results = time.perf_counter(), []
+    with mp.get_context("spawn").Pool(args.jobs) as pool:
+        for r in pool.imap(jump_starts, units):
+            results.append(r)
+            js = " ".join(f"{k['jump_start']:+.3f}" for k in r["children"])
+            print(f"[{len(results)}/{len(units)} {time.perf_counter() - start:.0f}s] {r['task']} "
+                  f"{r['variant']} parent {r['parent_body']} seed {r['parent_seed']} "
+                  f"(fitness {r['parent_fitness']:.2f}): {js}", flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for task in tasks:
+        rows = [r for r in results if r["task"] == task]
+        (out / f"{task}.json").write_text(json.dumps(
+            {"task": task, "children_per_parent": args.children, "parents": rows}, indent=1))
+    summary, md = summarize(results, tasks, variants)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (out / "summary.md").write_text(md)
+    print(md)
+    return summary
 
 
 if __name__ == "__main__":
