@@ -11,8 +11,10 @@ task and variant). Each run writes one JSON file under OUT/runs/ (and the traine
 weights beside it, git-ignored: the parents of experiments/transfer.py), and a run whose JSON
 exists is not repeated, so an interrupted benchmark resumes; runs are ordered seed by seed, so a partial
 benchmark holds whole seeds. The summary prints, per task and variant, the mean and std over
-bodies x seeds of the deterministic return at each evaluation, and the ratio of the mean at the
-last update to the MLP's, and writes OUT/summary.md and summary.json.
+bodies x seeds of the deterministic return at each evaluation, the ratio of the mean at the last
+update to the MLP's, and the ratio of the mean gain over update 0 to the MLP's (returns on
+Carrier-v1 start negative, where the plain ratio means nothing), and the best evaluation (what
+fitness measures) and its ratio to the MLP's, and writes OUT/summary.md and summary.json.
 
 Variants are a method plus PolicyConfig keys; `gat-local/rows` and `gat-global/rows` are the
 paper's controllers.
@@ -84,53 +86,67 @@ def train_one(spec: dict) -> dict:
     return result
 
 
-def summarize(out: Path, variants, tasks) -> dict:
+def summarize(out: Path, variants, tasks) -> tuple[dict, str]:
+    """Per task and variant: mean and std over runs of the deterministic return at each
+    evaluation, and two comparisons with the MLP at the last update: the ratio of mean returns
+    (meaningful where returns are positive) and the ratio of mean gains over update 0 (what
+    learning added; meaningful where returns start negative, as on Carrier-v1)."""
     runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
+    updates = sorted({u for r in runs for u, _ in r["curve"]})
     table: dict = {}
     for r in runs:
         table.setdefault(r["task"], {}).setdefault(r["variant"], []).append(r)
-    summary = {"tasks": {}}
-    lines = ["| task | variant | runs | " + " | ".join(
-        f"update {u}" for u in _updates(runs)) + " | last / MLP |", ""]
-    lines[1] = "|" + "---|" * (len(_updates(runs)) + 4)
+    summary: dict = {"tasks": {}}
+    lines = ["| task | variant | runs | " + " | ".join(f"update {u}" for u in updates)
+             + " | last / MLP | gain / MLP gain | best (fitness) | best / MLP |",
+             "|---|---|---|" + "---|" * len(updates) + "---|---|---|---|"]
     for task in tasks:
         per = table.get(task, {})
-        mlp_last = _last_mean(per.get("mlp", []))
+        mlp = _last_and_gain(per.get("mlp", []))
+        mlp_best = float(np.mean([max(v for _, v in r["curve"]) for r in per["mlp"]])) \
+            if per.get("mlp") else None
         summary["tasks"][task] = {}
         for variant in variants:
             rs = per.get(variant, [])
             if not rs:
                 continue
             stats = {}
-            for u in _updates(runs):
-                vals = [dict(map(tuple, r["curve"])).get(u) for r in rs]
-                vals = [v for v in vals if v is not None]
+            for u in updates:
+                vals = [v for r in rs for uu, v in r["curve"] if uu == u]
                 if vals:
                     stats[u] = (float(np.mean(vals)), float(np.std(vals)), len(vals))
-            last = _last_mean(rs)
-            ratio = last / mlp_last if mlp_last not in (None, 0.0) and last is not None else None
+            last, gain = _last_and_gain(rs)
+            ratio = last / mlp[0] if mlp[0] else None
+            gain_ratio = gain / mlp[1] if mlp[1] else None
+            best = [max(v for _, v in r["curve"]) for r in rs]
+            best_ratio = np.mean(best) / mlp_best if mlp_best else None
             summary["tasks"][task][variant] = {
                 "runs": len(rs), "bodies": sorted({r["body"] for r in rs}),
                 "seeds": sorted({r["seed"] for r in rs}),
-                "return": {str(u): {"mean": m, "std": s, "n": n} for u, (m, s, n) in stats.items()},
-                "last_over_mlp": ratio,
+                "return": {str(u): {"mean": m, "std": sd, "n": n}
+                           for u, (m, sd, n) in stats.items()},
+                "last_over_mlp": ratio, "gain_over_mlp_gain": gain_ratio,
+                "best": {"mean": float(np.mean(best)), "std": float(np.std(best))},
+                "best_over_mlp_best": best_ratio,
                 "wall_s_mean": float(np.mean([r["wall_s"] for r in rs]))}
             cells = [f"{stats[u][0]:.2f} ± {stats[u][1]:.2f}" if u in stats else "—"
-                     for u in _updates(runs)]
+                     for u in updates]
             lines.append(f"| {task} | {variant} | {len(rs)} | " + " | ".join(cells)
-                         + f" | {'—' if ratio is None else f'{ratio:.2f}'} |")
-    md = "\n".join(lines) + "\n"
-    return summary, md
+                         + f" | {_fmt(ratio)} | {_fmt(gain_ratio)} | {np.mean(best):.2f} ± "
+                         f"{np.std(best):.2f} | {_fmt(best_ratio)} |")
+    return summary, "\n".join(lines) + "\n"
 
 
-def _updates(runs) -> list[int]:
-    return sorted({u for r in runs for u, _ in r["curve"]})
-
-
-def _last_mean(rs) -> float | None:
+def _last_and_gain(rs) -> tuple[float | None, float | None]:
+    """Mean return at each run's last evaluation, and mean gain over its first."""
     if not rs:
-        return None
-    return float(np.mean([r["curve"][-1][1] for r in rs]))
+        return None, None
+    return (float(np.mean([r["curve"][-1][1] for r in rs])),
+            float(np.mean([r["curve"][-1][1] - r["curve"][0][1] for r in rs])))
+
+
+def _fmt(x) -> str:
+    return "—" if x is None else f"{x:.2f}"
 
 
 def main(argv=None):
@@ -171,11 +187,16 @@ def main(argv=None):
                       + " ".join(f"{u}:{v:.2f}" for u, v in r["curve"])
                       + f" ({r['wall_s']:.0f}s)", flush=True)
     summary, md = summarize(out, variants, tasks)
+    write_summary(out, summary, md)
+    return summary
+
+
+def write_summary(out: Path, summary: dict, md: str) -> None:
+    """OUT/summary.json and OUT/summary.md, and the table on stdout."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (out / "summary.md").write_text(md)
     print(md)
-    return summary
 
 
 if __name__ == "__main__":

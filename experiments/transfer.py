@@ -33,7 +33,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
-from learning_compare import VARIANTS  # noqa: E402
+from learning_compare import VARIANTS, write_summary  # noqa: E402
 
 # two-sided 95% quantiles of Student's t for 1..30 degrees of freedom
 T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
@@ -156,9 +156,7 @@ def main(argv=None) -> dict:
         (out / f"{task}.json").write_text(json.dumps(
             {"task": task, "children_per_parent": args.children, "parents": rows}, indent=1))
     summary, md = summarize(results, tasks, variants)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    (out / "summary.md").write_text(md)
-    print(md)
+    write_summary(out, summary, md)
     return summary
 
 
