@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from learning_compare import VARIANTS  # noqa: E402
+from learning_compare import DEFAULT_VARIANTS, variant  # noqa: E402
 
 from codesign_ros import weights  # noqa: E402
 from codesign_ros.envs import RobotEnv  # noqa: E402
@@ -84,7 +84,7 @@ def main(argv=None):
     ap.add_argument("--noise", type=float, default=0.1)
     ap.add_argument("--epochs", type=int, default=100)
     ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     path = Path(args.teacher)
@@ -100,7 +100,7 @@ def main(argv=None):
     print(f"{'student':28s} {'train MSE':>10s} {'held-out':>10s} {'return':>8s} "
           f"{'fresh':>8s} {'s':>5s}")
     for name in args.variants.split(","):
-        method, keys = VARIANTS[name]
+        method, keys, _ = variant(name)
         start = time.perf_counter()
         student = make_actor_critic(method, teacher.body, teacher.task, PolicyConfig(**keys),
                                     seed=3)

@@ -16,8 +16,8 @@ update to the MLP's, and the ratio of the mean gain over update 0 to the MLP's (
 Carrier-v1 start negative, where the plain ratio means nothing), and the best evaluation (what
 fitness measures) and its ratio to the MLP's, and writes OUT/summary.md and summary.json.
 
-Variants are a method plus PolicyConfig keys; `gat-local/rows` and `gat-global/rows` are the
-paper's controllers.
+Variants are a method plus PolicyConfig (and PPOConfig) keys; `gat-local/rows` and
+`gat-global/rows` are the paper's controllers; the default set leaves out the extra levers.
 """
 from __future__ import annotations
 
@@ -33,14 +33,25 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_ppo import BODY  # noqa: E402
 
-VARIANTS = {
+VARIANTS = {  # name: (method, PolicyConfig keys[, PPOConfig keys])
     "mlp": ("mlp", {}),
     "gat-local/rows": ("gat-local", {}),
     "gat-local/shared": ("gat-local", {"actor_head": "shared"}),
     "gat-local/shared+node-norm": ("gat-local", {"actor_head": "shared", "node_norm": "node"}),
     "gat-global/rows": ("gat-global", {}),
     "gat-global/shared": ("gat-global", {"actor_head": "shared"}),
+    # levers beyond the readout
+    "gat-local/rows+lr1e-3": ("gat-local", {}, {"learning_rate": 1e-3}),
+    "gat-local/shared+lr1e-3": ("gat-local", {"actor_head": "shared"}, {"learning_rate": 1e-3}),
 }
+DEFAULT_VARIANTS = ("mlp", "gat-local/rows", "gat-local/shared", "gat-local/shared+node-norm",
+                    "gat-global/rows")
+
+
+def variant(name: str) -> tuple[str, dict, dict]:
+    """(method, PolicyConfig keys, PPOConfig keys) of a variant."""
+    method, policy, *ppo = VARIANTS[name]
+    return method, policy, (ppo[0] if ppo else {})
 TASKS = ("Walker-v0", "Carrier-v1")
 
 
@@ -66,11 +77,11 @@ def train_one(spec: dict) -> dict:
     from codesign_ros.policies import PolicyConfig, make_actor_critic
     from codesign_ros.ppo import PPOConfig, derive_seed, evaluation_seed, train_ppo
     torch.set_num_threads(1)
-    method, overrides = VARIANTS[spec["variant"]]
+    method, overrides, ppo_keys = variant(spec["variant"])
     body = np.array(spec["body_array"])
     model = make_actor_critic(method, body, spec["task"], PolicyConfig(**overrides),
                               seed=derive_seed(spec["seed"], 7))
-    cfg = PPOConfig(num_updates=spec["updates"], eval_interval=spec["every"])
+    cfg = PPOConfig(num_updates=spec["updates"], eval_interval=spec["every"], **ppo_keys)
     res = train_ppo(model, spec["task"], cfg, seed=spec["seed"])
     # the trained robot (its best evaluation's weights), a parent for experiments/transfer.py
     weights.save(model, Path(spec["path"]).with_suffix(".safetensors"), {
@@ -78,7 +89,7 @@ def train_one(spec: dict) -> dict:
         "eval_seed": evaluation_seed(spec["seed"]), "action_mode": cfg.action_mode,
         "torch_threads": cfg.torch_threads})
     result = {k: spec[k] for k in ("task", "variant", "body", "seed", "updates", "every")}
-    result.update(method=method, policy=overrides, body_rows=body.tolist(),
+    result.update(method=method, policy=overrides, ppo=ppo_keys, body_rows=body.tolist(),
                   curve=[[e["update"], e["eval_return"]] for e in res.curve],
                   train_return=[[e["update"], e["train_return"]] for e in res.curve],
                   wall_s=round(res.wall_time, 1), sim_steps=res.sim_steps)
@@ -152,7 +163,8 @@ def _fmt(x) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default=",".join(TASKS))
-    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
+                    help=f"of: {', '.join(VARIANTS)}")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--random-bodies", type=int, default=2)
     ap.add_argument("--updates", type=int, default=60)

@@ -33,7 +33,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
-from learning_compare import VARIANTS, write_summary  # noqa: E402
+from learning_compare import VARIANTS, variant, write_summary  # noqa: E402
 
 # two-sided 95% quantiles of Student's t for 1..30 degrees of freedom
 T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
@@ -76,7 +76,7 @@ def jump_starts(unit: dict) -> dict:
     torch.set_num_threads(1)
     parent = weights.load(unit["weights"])
     meta = unit["parent"]
-    method, keys = VARIANTS[meta["variant"]]
+    method, keys, _ = variant(meta["variant"])
     body = np.array(meta["body_rows"])
     out = []
     for c, child_body in enumerate(children_of(meta, unit["children"])):
