@@ -13,8 +13,9 @@ exists is not repeated, so an interrupted benchmark resumes; runs are ordered se
 benchmark holds whole seeds. The summary prints, per task and variant, the mean and std over
 bodies x seeds of the deterministic return at each evaluation, the ratio of the mean at the last
 update to the MLP's, and the ratio of the mean gain over update 0 to the MLP's (returns on
-Carrier-v1 start negative, where the plain ratio means nothing), and the best evaluation (what
-fitness measures) and its ratio to the MLP's, and writes OUT/summary.md and summary.json.
+Carrier-v1 start negative, where the plain ratio means nothing and is left out), and the best
+evaluation (what fitness measures) with its gain over update 0 as a ratio to the MLP's, and
+writes OUT/summary.md and summary.json.
 
 Variants are a method plus PolicyConfig (and PPOConfig) keys; `gat-local/rows` and
 `gat-global/rows` are the paper's controllers; the default set leaves out the extra levers.
@@ -97,25 +98,26 @@ def train_one(spec: dict) -> dict:
     return result
 
 
-def summarize(out: Path, variants, tasks) -> tuple[dict, str]:
+def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
     """Per task and variant: mean and std over runs of the deterministic return at each
     evaluation, and two comparisons with the MLP at the last update: the ratio of mean returns
     (meaningful where returns are positive) and the ratio of mean gains over update 0 (what
     learning added; meaningful where returns start negative, as on Carrier-v1)."""
     runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
+    runs = [r for r in runs if bodies is None or r["body"] in bodies]
     updates = sorted({u for r in runs for u, _ in r["curve"]})
     table: dict = {}
     for r in runs:
         table.setdefault(r["task"], {}).setdefault(r["variant"], []).append(r)
     summary: dict = {"tasks": {}}
     lines = ["| task | variant | runs | " + " | ".join(f"update {u}" for u in updates)
-             + " | last / MLP | gain / MLP gain | best (fitness) | best / MLP |",
+             + " | last / MLP | gain / MLP gain | best (fitness) | best gain / MLP's |",
              "|---|---|---|" + "---|" * len(updates) + "---|---|---|---|"]
     for task in tasks:
         per = table.get(task, {})
         mlp = _last_and_gain(per.get("mlp", []))
-        mlp_best = float(np.mean([max(v for _, v in r["curve"]) for r in per["mlp"]])) \
-            if per.get("mlp") else None
+        mlp_best_gain = float(np.mean([max(v for _, v in r["curve"]) - r["curve"][0][1]
+                                       for r in per["mlp"]])) if per.get("mlp") else None
         summary["tasks"][task] = {}
         for variant in variants:
             rs = per.get(variant, [])
@@ -130,7 +132,11 @@ def summarize(out: Path, variants, tasks) -> tuple[dict, str]:
             ratio = last / mlp[0] if mlp[0] else None
             gain_ratio = gain / mlp[1] if mlp[1] else None
             best = [max(v for _, v in r["curve"]) for r in rs]
-            best_ratio = np.mean(best) / mlp_best if mlp_best else None
+            best_gain = float(np.mean([max(v for _, v in r["curve"]) - r["curve"][0][1]
+                                       for r in rs]))
+            best_ratio = best_gain / mlp_best_gain if mlp_best_gain else None
+            if not (mlp[0] or 0) > 0:
+                ratio = None  # a ratio of returns means nothing where the MLP's is not positive
             summary["tasks"][task][variant] = {
                 "runs": len(rs), "bodies": sorted({r["body"] for r in rs}),
                 "seeds": sorted({r["seed"] for r in rs}),
@@ -138,7 +144,7 @@ def summarize(out: Path, variants, tasks) -> tuple[dict, str]:
                            for u, (m, sd, n) in stats.items()},
                 "last_over_mlp": ratio, "gain_over_mlp_gain": gain_ratio,
                 "best": {"mean": float(np.mean(best)), "std": float(np.std(best))},
-                "best_over_mlp_best": best_ratio,
+                "best_gain_over_mlp_best_gain": best_ratio,
                 "wall_s_mean": float(np.mean([r["wall_s"] for r in rs]))}
             cells = [f"{stats[u][0]:.2f} ± {stats[u][1]:.2f}" if u in stats else "—"
                      for u in updates]
@@ -172,6 +178,8 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (one core each)")
     ap.add_argument("--out", default="results/learning_compare")
     ap.add_argument("--summary-only", action="store_true")
+    ap.add_argument("--summary-bodies", help="summarise only these bodies (e.g. walker); "
+                                             "written as OUT/summary-<bodies>.md/json")
     args = ap.parse_args(argv)
     tasks, variants = args.tasks.split(","), args.variants.split(",")
     unknown = sorted(set(variants) - set(VARIANTS))
@@ -198,16 +206,17 @@ def main(argv=None):
                       f"{r['variant']} {r['body']} seed {r['seed']}: "
                       + " ".join(f"{u}:{v:.2f}" for u, v in r["curve"])
                       + f" ({r['wall_s']:.0f}s)", flush=True)
-    summary, md = summarize(out, variants, tasks)
-    write_summary(out, summary, md)
+    bodies = args.summary_bodies.split(",") if args.summary_bodies else None
+    summary, md = summarize(out, variants, tasks, bodies)
+    write_summary(out, summary, md, "summary" + (f"-{'-'.join(bodies)}" if bodies else ""))
     return summary
 
 
-def write_summary(out: Path, summary: dict, md: str) -> None:
-    """OUT/summary.json and OUT/summary.md, and the table on stdout."""
+def write_summary(out: Path, summary: dict, md: str, stem: str = "summary") -> None:
+    """OUT/<stem>.json and OUT/<stem>.md, and the table on stdout."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    (out / "summary.md").write_text(md)
+    (out / f"{stem}.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (out / f"{stem}.md").write_text(md)
     print(md)
 
 
