@@ -1,4 +1,4 @@
-"""ament_python packaging of codesign_ros (ARCHITECTURE.md section 3)."""
+"""ament_python packaging of codesign_ros (README, "As a ROS 2 package")."""
 from glob import glob
 
 from setuptools import find_packages, setup

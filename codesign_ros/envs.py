@@ -10,7 +10,8 @@ relative position, robot and box velocity, box orientation).
 Actions: a policy emits u (one entry per actuator). In the default ``centered`` mode the
 simulator gets 1.1 + 0.5 * clip(u, -1, 1), so an untrained policy (u ~ 0) holds each actuator at
 mid-range; ``raw`` mode hands u to EvoGym as is (which clips to [0.6, 1.6], so u ~ 0 means fully
-contracted). ARCHITECTURE.md measured the centered mode to learn about twice as fast.
+contracted). A peer PPO implementation learned about twice as fast on Walker-v0 in the centered
+mode (README, method: Actions).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 import os
 
-# DDS discovery stays on this machine, on a domain of the test run's own (ARCHITECTURE.md).
+# DDS discovery stays on this machine, on a domain of the test run's own (README, the system of nodes).
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 
