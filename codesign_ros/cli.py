@@ -118,6 +118,14 @@ def _replay(args) -> int:
     return run(["codesign_ros replay", *args.replay_argv])
 
 
+def _rerun_options(parser, default: str, help: str) -> None:
+    """--rerun MODE and --rerun-url, as the run and evaluate commands take them (viz.MODES)."""
+    parser.add_argument("--rerun", choices=("off", "save", "spawn", "connect"), default=default,
+                        help=help)
+    parser.add_argument("--rerun-url", help="viewer for --rerun connect "
+                                            "(default rerun+http://127.0.0.1:9876/proxy)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m codesign_ros",
                                      description="Co-design of soft voxel robots in EvoGym.")
@@ -129,11 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="run seed (overrides the config)")
     run.add_argument("--out", help="output folder; an existing run resumes "
                                     "(default runs/<task>-<method>-seed<seed>)")
-    run.add_argument("--rerun", choices=("off", "save", "spawn", "connect"), default="save",
-                     help="Rerun view of the run: save writes OUT/run.rrd (default); spawn also "
-                          "starts a viewer, connect also streams to --rerun-url; off: none")
-    run.add_argument("--rerun-url", help="viewer for --rerun connect "
-                                         "(default rerun+http://127.0.0.1:9876/proxy)")
+    _rerun_options(run, "save", "Rerun view of the run: save writes OUT/run.rrd (default); "
+                   "spawn also starts a viewer, connect also streams to --rerun-url; off: none")
     run.set_defaults(func=_run)
     ev = sub.add_parser("evaluate", help="play one deterministic episode of each saved robot "
                                          "(robots/<id>.safetensors, best.safetensors) and "
@@ -144,12 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(default: the one in the file)")
     ev.add_argument("--seed", type=int, help="episode seed (default: the file's eval_seed, "
                                              "the robot's own evaluation episode)")
-    ev.add_argument("--rerun", choices=("off", "save", "spawn", "connect"), default="off",
-                    help="also show the episode in Rerun: save writes --rerun-file, spawn "
-                         "starts a viewer, connect streams to --rerun-url")
+    _rerun_options(ev, "off", "also show the episode in Rerun: save writes --rerun-file, spawn "
+                   "starts a viewer, connect streams to --rerun-url")
     ev.add_argument("--rerun-file", help="the .rrd written for a single WEIGHTS (default: "
                                          "each WEIGHTS with .rrd)")
-    ev.add_argument("--rerun-url", help="viewer for --rerun connect")
     ev.set_defaults(func=_evaluate)
     plot = sub.add_parser("plot", help="figures of run folders: best fitness per generation "
                                        "(mean +- std per method) and a gallery of best bodies")
