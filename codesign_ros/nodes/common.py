@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import signal
+import sys
 import time
 
 import rclpy
@@ -37,18 +38,72 @@ LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                     history=HistoryPolicy.KEEP_LAST)
 
 
-def declare(node, parameters: dict) -> dict:
-    """Declare {name: (default, description)} on ``node``; return {name: value}."""
+class ParameterError(ValueError):
+    """A parameter given a value of the wrong type (one line, like every bad parameter)."""
+
+
+_ARGV: list[str] = []  # the command line of run_node: the text of each -p name:=value
+
+
+def declare(node, parameters: dict, argv: list[str] | None = None) -> dict:
+    """Declare {name: (default, description)} on ``node``; return {name: value}.
+
+    Each value has the type of its default.
+
+    Values typed on the command line reach ROS as YAML, so ``-p rerun:=off`` arrives as the
+    boolean false and ``-p lease_timeout_s:=3`` as an integer. Parameters are declared with
+    dynamic typing and then converted: a string parameter takes the text as typed, a float one
+    an integer, an integer one a whole float; anything else is a ParameterError. ``argv``
+    is the command line the node was started with (default: run_node's).
+    """
     from rcl_interfaces.msg import ParameterDescriptor
-    return {name: node.declare_parameter(name, default,
-                                         ParameterDescriptor(description=doc)).value
-            for name, (default, doc) in parameters.items()}
+    from rclpy.parameter import Parameter
+    values, fixed = {}, []
+    for name, (default, doc) in parameters.items():
+        given = node.declare_parameter(
+            name, default, ParameterDescriptor(description=doc, dynamic_typing=True)).value
+        values[name] = _coerce(name, given, default, _ARGV if argv is None else argv)
+        if type(values[name]) is not type(given):
+            fixed.append(Parameter(name, value=values[name]))
+    if fixed:  # `ros2 param get` then shows what the node uses
+        node.set_parameters(fixed)
+    return values
+
+
+def _coerce(name: str, value, default, argv: list[str]):
+    kind = type(default)
+    if isinstance(value, kind) and not (kind is not bool and isinstance(value, bool)):
+        return value
+    if kind is str:
+        return _typed_text(name, argv) or (str(value).lower() if isinstance(value, bool)
+                                     else str(value))
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind is int and isinstance(value, float) and value.is_integer():
+        return int(value)
+    wanted = {bool: "true or false", int: "an integer", float: "a number"}.get(kind, kind.__name__)
+    raise ParameterError(f"parameter {name} must be {wanted}, got {value!r}")
+
+
+def _typed_text(name: str, argv: list[str]) -> str | None:
+    """Return the text of the last ``-p [node:]name:=text`` on the command line, if any."""
+    text = None
+    for flag, arg in zip(argv, argv[1:]):
+        if flag in ("-p", "--param") and ":=" in arg:
+            key, _, value = arg.partition(":=")
+            if key.rpartition(":")[2] == name:
+                text = value
+    return text
 
 
 def run_node(make_node, args=None) -> int:
-    """Spin a node until it finishes or SIGINT/SIGTERM arrives; then let it close (give leases
-    back, save) while the context is still up, and shut down without a traceback."""
+    """Spin a node until it finishes or SIGINT/SIGTERM arrives.
+
+    Then let it close (give leases back, save) while the context is still up, and shut down
+    without a traceback.
+    """
     stop = []
+    _ARGV[:] = list(sys.argv if args is None else args)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous = {s: signal.signal(s, lambda *_: stop.append(True))
                 for s in (signal.SIGINT, signal.SIGTERM)}
@@ -70,11 +125,14 @@ def run_node(make_node, args=None) -> int:
 
 def node_main(make_node, name: str, config_errors: tuple[type[Exception], ...] = (),
               args=None) -> None:
-    """A node's console script: run it; a bad parameter (one of ``config_errors``, raised
-    while the node is built) exits 2 with a one-line message instead of a traceback."""
+    """Run a node as its console script.
+
+    A bad parameter (a ParameterError or one of ``config_errors``, raised while the node is
+    built) exits 2 with a one-line message instead of a traceback.
+    """
     try:
         code = run_node(make_node, args)
-    except config_errors as exc:
+    except (ParameterError, *config_errors) as exc:
         print(f"{name}: {exc}", flush=True)
         code = 2
     raise SystemExit(code)
