@@ -5,12 +5,17 @@
 
 Arguments: workers (default 2), task, method, config, seed, output_dir, bridge (true: start a
 simulator_bridge that plays each generation's best robot), remote_sim (true: the workers
-simulate in that bridge instead of in their own process).
+simulate in that bridge instead of in their own process). A run is finite: when the manager
+exits (the run finished, or a bad parameter), the launch shuts down the workers and the bridge
+and returns.
 """
-from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 ARGUMENTS = {
     "workers": ("2", "number of trainer_worker nodes"),
@@ -36,10 +41,13 @@ def _nodes(context):
     remote = arg("remote_sim").lower() in ("true", "1", "yes")
     if remote and not with_bridge:
         raise RuntimeError("remote_sim:=true needs bridge:=true")
-    nodes = [Node(package="codesign_ros", executable="evolution_manager", output="screen",
-                  parameters=[{"task": arg("task"), "method": arg("method"),
-                               "config": arg("config"), "seed": int(arg("seed")),
-                               "output_dir": arg("output_dir")}])]
+    manager = Node(package="codesign_ros", executable="evolution_manager", output="screen",
+                   parameters=[{"task": arg("task"), "method": arg("method"),
+                                "config": arg("config"), "seed": int(arg("seed")),
+                                "output_dir": arg("output_dir")}])
+    nodes = [manager, RegisterEventHandler(OnProcessExit(
+        target_action=manager,
+        on_exit=[EmitEvent(event=Shutdown(reason="the evolution manager exited"))]))]
     for i in range(workers):
         nodes.append(Node(package="codesign_ros", executable="trainer_worker",
                           name=f"trainer_worker_{i + 1}", output="screen",

@@ -26,9 +26,29 @@ def _nodes(**args):
 
 
 def test_launch_starts_n_workers_a_manager_and_a_bridge():
-    nodes = _nodes(workers="3")
+    from launch_ros.actions import Node
+    nodes = [a for a in _nodes(workers="3") if isinstance(a, Node)]
     names = sorted(n.node_executable for n in nodes)
     assert names == ["evolution_manager", "simulator_bridge"] + ["trainer_worker"] * 3
+
+
+def test_the_launch_ends_when_the_manager_exits():
+    from launch.actions import EmitEvent, RegisterEventHandler
+    from launch.events import Shutdown
+    actions = _nodes(workers="2")
+    manager = next(a for a in actions if getattr(a, "node_executable", "") == "evolution_manager")
+    handlers = [a.event_handler for a in actions if isinstance(a, RegisterEventHandler)]
+    assert len(handlers) == 1
+    handler = handlers[0]
+    assert handler.matches(_exited(manager)) and not handler.matches(_exited(actions[-1]))
+    (emit,) = handler.handle(_exited(manager), launch.LaunchContext())
+    assert isinstance(emit, EmitEvent) and isinstance(emit.event, Shutdown)
+
+
+def _exited(action):
+    from launch.events.process import ProcessExited
+    return ProcessExited(action=action, name="x", cmd=["x"], cwd=None, env=None, pid=1,
+                         returncode=0)
 
 
 def test_launch_rejects_a_bad_worker_count():

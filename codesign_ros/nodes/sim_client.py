@@ -37,7 +37,9 @@ class BridgeClient:
                  should_stop: Callable[[], bool] | None = None):
         if not bridges:
             raise ValueError("a BridgeClient needs at least one bridge name")
-        self.node = Node(context_node_name)
+        # its own name even where the process's command line renames its node (`-r __node:=`,
+        # as `ros2 launch` does): two nodes of one name in a process clash on /rosout
+        self.node = Node(context_node_name, use_global_arguments=False)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.timeout, self.max_bytes = float(timeout_s), int(max_bytes)
@@ -149,8 +151,11 @@ class RemoteEnvs:
 
     def rollout(self, model, obs: np.ndarray, gen: torch.Generator, steps: int,
                 should_stop=None) -> Rollout:
-        """The whole rollout in the bridge: the policy goes there once, the trajectory comes
-        back once (``should_stop`` is the client's, polled while it waits)."""
+        """Run the whole rollout in the bridge.
+
+        The policy goes there once, the trajectory comes back once (``should_stop`` is the
+        client's, polled while it waits).
+        """
         _, out = self._call("rollout", {"steps": int(steps)}, {
             "model": np.frombuffer(weights.to_bytes(model), dtype=np.uint8),
             "gen_state": gen.get_state().numpy(), "obs": np.asarray(obs, dtype=np.float32)})
