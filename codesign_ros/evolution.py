@@ -40,22 +40,26 @@ from .morphology import body_from_hash, body_hash, mutate, random_body
 from .policies import PolicyConfig, make_actor_critic
 from .ppo import PPOConfig, TrainResult, derive_seed, evaluation_seed, train_ppo
 from .simulation import LocalEnvs
+from .wire import WireError, check_blob
 
 CHECKPOINT_VERSION = 1
 # Header keys of a trained robot's weights that let `python -m codesign_ros evaluate` replay the
 # evaluation that earned its fitness (the weights are the snapshot of that evaluation).
 REPLAY_KEYS = ("fitness", "eval_update", "eval_seed", "action_mode", "torch_threads")
 _TAG_INIT, _TAG_BREED, _TAG_TRAIN, _TAG_WEIGHTS = 11, 12, 13, 14
+JOB_SCHEMA, RESULT_SCHEMA = "codesign_ros/job/1", "codesign_ros/result_meta/1"
 
 
 def robot_seed(run_seed: int, robot_id: int) -> int:
-    """The seed of robot ``robot_id``'s PPO training: a function of these two numbers alone."""
+    """Return the seed of robot ``robot_id``'s PPO training, a function of these two alone."""
     return derive_seed(run_seed, _TAG_TRAIN, robot_id)
 
 
 def init_seed(run_seed: int, robot_id: int) -> int:
-    """The seed of robot ``robot_id``'s fresh actor-critic, and of the output rows MapWeights
-    draws for its new actuators."""
+    """Return the seed of robot ``robot_id``'s fresh actor-critic.
+
+    It also seeds the output rows MapWeights draws for the robot's new actuators.
+    """
     return derive_seed(run_seed, _TAG_WEIGHTS, robot_id)
 
 
@@ -76,7 +80,11 @@ class Robot:
 
 @dataclass
 class Job:
-    """Everything a trainer needs for one robot; independent of who trains it."""
+    """Everything a trainer needs for one robot; independent of who trains it.
+
+    On the wire (``/codesign/get_job``) a job is ``to_json()`` (msg_schemas/job.schema.json);
+    its inherited weights travel apart, named by ``init_sha256``.
+    """
 
     job_id: str
     robot_id: int
@@ -89,9 +97,46 @@ class Job:
     init_weights: bytes | None     # safetensors of the inherited actor-critic, None = fresh
     init_seed: int                 # seed of a fresh actor-critic
 
+    @classmethod
+    def for_robot(cls, config: RunConfig, robot_id: int, body: str, job_id: str,
+                  init_weights: bytes | None = None) -> Job:
+        """Make robot ``robot_id``'s job in a run of ``config``.
+
+        Its seeds come from (run seed, robot id) alone.
+        """
+        return cls(job_id=job_id, robot_id=robot_id, task=config.task, method=config.method,
+                   body=body, seed=robot_seed(config.seed, robot_id), ppo=config.ppo,
+                   policy=dataclasses.asdict(config.policy), init_weights=init_weights,
+                   init_seed=init_seed(config.seed, robot_id))
+
+    def to_json(self, lease_timeout_s: float) -> dict:
+        """Return the job.schema.json payload (the weights themselves are not in it)."""
+        sha = None if self.init_weights is None else weights.data_sha256(self.init_weights)
+        return {"schema": JOB_SCHEMA, "job_id": self.job_id, "robot_id": self.robot_id,
+                "task": self.task, "method": self.method, "body": self.body,
+                "seed": self.seed, "init_seed": self.init_seed,
+                "ppo": dataclasses.asdict(self.ppo), "policy": self.policy,
+                "init_sha256": sha, "lease_timeout_s": float(lease_timeout_s)}
+
+    @classmethod
+    def from_json(cls, payload: dict, init_weights: bytes | None = None) -> Job:
+        """Read the job of a (schema-checked) payload; ValueError/TypeError for bad PPO keys."""
+        return cls(job_id=payload["job_id"], robot_id=payload["robot_id"],
+                   task=payload["task"], method=payload["method"], body=payload["body"],
+                   seed=payload["seed"], ppo=PPOConfig(**payload["ppo"]),
+                   policy=payload["policy"], init_weights=init_weights,
+                   init_seed=payload["init_seed"])
+
 
 @dataclass
 class JobResult:
+    """A trained robot.
+
+    ``weights`` are those of its best evaluation, REPLAY_KEYS in their header. On the wire
+    (``/codesign/results``) a result is ``to_blob()``: the same weights with the rest of the
+    result in the header (msg_schemas/result_meta.schema.json).
+    """
+
     job_id: str
     robot_id: int
     fitness: float
@@ -101,14 +146,42 @@ class JobResult:
     sim_steps: int
     wall_time: float
     weights: bytes
+    worker: str = "local"          # who trained it
+
+    def to_blob(self, method: str) -> bytes:
+        model = weights.from_bytes(self.weights)
+        replay = {k: v for k, v in weights.read_metadata(self.weights).items()
+                  if k in REPLAY_KEYS}
+        return weights.to_bytes(model, {
+            **replay, "schema": RESULT_SCHEMA, "job_id": self.job_id,
+            "robot_id": self.robot_id, "method": method, "fitness": repr(self.fitness),
+            "initial_return": repr(self.initial_return), "curve": json.dumps(self.curve),
+            "env_steps": self.env_steps, "sim_steps": self.sim_steps,
+            "wall_time": repr(self.wall_time), "worker": self.worker})
+
+    @classmethod
+    def from_blob(cls, blob: bytes, max_bytes: int) -> JobResult:
+        """Read the result a worker sent; WireError (a ValueError) for a bad blob."""
+        meta = check_blob(blob, max_bytes, "result_meta")
+        try:
+            return cls(job_id=meta["job_id"], robot_id=int(meta["robot_id"]),
+                       fitness=float(meta["fitness"]),
+                       initial_return=float(meta["initial_return"]),
+                       curve=json.loads(meta["curve"]), env_steps=int(meta["env_steps"]),
+                       sim_steps=int(meta["sim_steps"]), wall_time=float(meta["wall_time"]),
+                       weights=blob, worker=meta["worker"])
+        except (ValueError, TypeError) as exc:
+            raise WireError(f"result_meta: {exc}") from exc
 
 
 def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
               should_stop: Callable[[], bool] | None = None,
               make_envs: Callable | None = None) -> JobResult:
-    """Train one robot: PPO from the job's initial weights, seeded by the job alone
-    (``make_envs``: where it simulates, see train_ppo). The result's weights are those of the
-    robot's best evaluation, with REPLAY_KEYS in their header."""
+    """Train one robot: PPO from the job's initial weights, seeded by the job alone.
+
+    ``make_envs``: where it simulates (see train_ppo). The result's weights are those of the
+    robot's best evaluation, with REPLAY_KEYS in their header.
+    """
     if job.init_weights is not None:
         model = weights.from_bytes(job.init_weights)
         if body_hash(model.body) != job.body:
@@ -241,13 +314,10 @@ class CoDesign:
                                 seed=init_seed(cfg.seed, robot.id))
             init = weights.to_bytes(child, {"job_id": robot.job_id, "robot_id": str(robot.id),
                                             "parent": str(parent.id)})
-        return Job(job_id=robot.job_id, robot_id=robot.id, task=cfg.task, method=cfg.method,
-                   body=robot.body, seed=robot_seed(cfg.seed, robot.id), ppo=cfg.ppo,
-                   policy=dataclasses.asdict(cfg.policy), init_weights=init,
-                   init_seed=init_seed(cfg.seed, robot.id))
+        return Job.for_robot(cfg, robot.id, robot.body, robot.job_id, init)
 
     def robot_blob(self, robot_id: int, generation: int) -> bytes:
-        """A trained robot's weights, with what an evaluator needs in the header."""
+        """Return a trained robot's weights, with what an evaluator needs in the header."""
         robot, cfg = self.robots[robot_id], self.config
         model = weights.load(self.robot_dir() / f"{robot_id}.safetensors")
         return weights.to_bytes(model, {
@@ -257,7 +327,7 @@ class CoDesign:
             "action_mode": cfg.ppo.action_mode, "run_dir": str(self.out.resolve())})
 
     def saved_result(self, robot: Robot) -> dict | None:
-        """The result file of a robot trained before a restart, if complete."""
+        """Return the result file of a robot trained before a restart, if complete."""
         meta = self.robot_dir() / f"{robot.id}.json"
         blob = self.robot_dir() / f"{robot.id}.safetensors"
         if not (meta.exists() and blob.exists()):
@@ -271,8 +341,10 @@ class CoDesign:
         return data
 
     def record(self, result: JobResult) -> bool:
-        """Store a trained robot. Idempotent: a result for an unknown, already-trained or
-        superseded job is ignored and False returned."""
+        """Store a trained robot; False if the result is not taken.
+
+        Idempotent: a result for an unknown, already-trained or superseded job is ignored.
+        """
         robot = self.robots.get(result.robot_id)
         if robot is None or robot.job_id != result.job_id or robot.trained:
             return False
@@ -287,6 +359,7 @@ class CoDesign:
             "initial_return": result.initial_return, "curve": result.curve,
             "env_steps": result.env_steps, "sim_steps": result.sim_steps,
             "wall_time": result.wall_time, "seed": robot_seed(self.config.seed, robot.id),
+            "worker": result.worker,
         })
         self._mark_trained(robot, result.fitness, result.initial_return)
         return True
@@ -338,6 +411,7 @@ class CoDesign:
         self._write_reports(best)
         if self.robots_trained >= self.config.budget:
             self.finished = True
+            atomic_write_json(self.out / "summary.json", self.summary())
         else:
             self._breed(ranked)
         self.save()
@@ -422,6 +496,4 @@ def run_codesign(config: RunConfig, out_dir=None, progress: Callable[[str], None
         say(f"generation {rep['generation']} done: best {rep['best_fitness']:.3f} "
             f"mean {rep['mean_fitness']:.3f}  ({run.robots_trained}/{config.budget} robots, "
             f"{time.perf_counter() - started:.0f}s)")
-    summary = run.summary()
-    atomic_write_json(Path(out_dir) / "summary.json", summary)
-    return summary
+    return run.summary()  # also in out_dir/summary.json, written as the run finished

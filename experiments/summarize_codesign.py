@@ -31,10 +31,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from codesign_ros.evolution import Job, init_seed, robot_seed, train_job
+from codesign_ros.config import config_from_dict
+from codesign_ros.evolution import Job, train_job
 from codesign_ros.fsutil import atomic_write_json
 from codesign_ros.policies import METHODS
-from codesign_ros.ppo import PPOConfig
 
 # The paper's best fitness after 500 robots per run, mean of 3 runs (from its Thrower-v0 table).
 PAPER = {"Thrower-v0": {"gat-local": 6.258, "gat-global": 6.079, "mlp-transfer": 3.268,
@@ -49,13 +49,13 @@ class _InitialReturn(Exception):
 
 
 def fresh_initial_return(config: dict, robot_id: int, body: str) -> float:
-    """The evaluation return of the fresh policy robot ``robot_id``'s job starts from when it
-    has no parent: the parentless job of evolution.make_job, run through train_job itself up to
-    its update-0 evaluation (a worker's code path; see the module docstring for its error)."""
-    seed = int(config["seed"])
-    job = Job(f"fresh-{robot_id}", robot_id, config["task"], config["method"], body,
-              robot_seed(seed, robot_id), PPOConfig(**config["ppo"]), config["policy"],
-              None, init_seed(seed, robot_id))
+    """Return the evaluation return of the fresh policy robot ``robot_id``'s job starts from.
+
+    That is the policy the job starts from when it has no parent: the parentless job of
+    evolution.make_job, run through train_job itself up to its update-0 evaluation (a worker's
+    code path; see the module docstring for its error).
+    """
+    job = Job.for_robot(config_from_dict(config), robot_id, body, f"fresh-{robot_id}")
 
     def stop(entry: dict):
         raise _InitialReturn(entry["eval_return"])
@@ -68,18 +68,22 @@ def fresh_initial_return(config: dict, robot_id: int, body: str) -> float:
 
 
 def fresh_key(config: dict, robot_id: int, body: str) -> str:
-    """What a fresh start's return depends on: the job's task, method, PPO and policy settings,
-    its seeds (from the run seed and robot id) and the body. A cached return is reused only
-    under the same key."""
+    """Return the key of what a fresh start's return depends on.
+
+    That is the job's task, method, PPO and policy settings, its seeds (from the run seed and
+    robot id) and the body. A cached return is reused only under the same key.
+    """
     job = {k: config[k] for k in ("task", "method", "seed", "ppo", "policy")}
     job.update(robot_id=robot_id, body=body)
     return hashlib.sha256(json.dumps(job, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def robot_rows(run: Path, config: dict, cached: dict[int, dict]) -> list[dict]:
-    """One row per trained robot of the run folder ``run``; fresh returns from ``cached``
-    (the rows of an earlier summary) where they are for the same job (``fresh_key``), else
-    evaluated."""
+    """Return one row per trained robot of the run folder ``run``.
+
+    Fresh returns come from ``cached`` (the rows of an earlier summary) where they are for the
+    same job (``fresh_key``), else they are evaluated.
+    """
     born = {}
     for line in (run / "generations.jsonl").read_text().splitlines():
         for r in json.loads(line)["robots"]:

@@ -59,9 +59,22 @@ def main() -> int:
         for i in range(args.workers):
             start(f"trainer_worker_{i + 1}", "trainer_worker", f"worker_name:=worker{i + 1}",
                   *remote)
-        seen, reported = 0, set()
+        seen, reported, robots_seen = 0, set(), set()
+        budget = None
         while manager.poll() is None and not interrupted:
             time.sleep(1.0)
+            if budget is None and (out / "config.json").exists():
+                cfg = json.loads((out / "config.json").read_text())
+                budget = cfg["robots_by_task"].get(cfg["task"], cfg["robots"])
+            for path in sorted((out / "robots").glob("*.json"), key=lambda p: int(p.stem)):
+                if path.stem in robots_seen:
+                    continue
+                robots_seen.add(path.stem)
+                r = json.loads(path.read_text())  # written atomically by the manager
+                print(f"[system] robot {r['id']} (parent {r['parent']}, generation "
+                      f"{r['generation']}): fitness {r['fitness']:.3f}, trained by "
+                      f"{r.get('worker', '?')} [{len(robots_seen)}/{budget} robots, "
+                      f"{time.monotonic() - started:.0f} s]", flush=True)
             report = out / "generations.jsonl"
             lines = report.read_text().splitlines() if report.exists() else []
             for line in lines[seen:]:

@@ -145,7 +145,7 @@ def test_worker_reports_a_missing_bridge_and_gives_the_job_back(system, tmp_path
     # the bridge comes up late: the same worker then trains every robot through it
     system.start("bridge", "simulator_bridge", "bridge_name:=absent", "record:=false")
     assert system.procs["manager"].wait(timeout=300) == 0, system.log("manager")
-    assert "run finished: 3 robots trained" in system.log("manager")
+    assert json.loads((out / "summary.json").read_text())["robots_trained"] == 3
 
 
 def test_system_with_bridges_reproduces_the_single_process_run(system, tmp_path):
@@ -163,9 +163,12 @@ def test_system_with_bridges_reproduces_the_single_process_run(system, tmp_path)
                      ("true" if b == "sim1" else "false"))
     manager = system.start("manager", "evolution_manager", "config:=config/smoke.yaml",
                            f"output_dir:={out}")
-    system.start("w1", "trainer_worker", "worker_name:=w1", "simulator_bridges:=sim1")
+    # w1 named as `ros2 launch` names a worker: every node of its process would take the name
+    system.start("w1", "trainer_worker", "worker_name:=w1", "simulator_bridges:=sim1",
+                 remaps=("__node:=trainer_worker_1",))
     system.start("w2", "trainer_worker", "worker_name:=w2", "simulator_bridges:=sim2")
     assert manager.wait(timeout=300) == 0, system.log("manager")
+    assert "Publisher already registered" not in system.log("w1")
     assert (single / "generations.jsonl").read_text() == (out / "generations.jsonl").read_text()
     generations = len((out / "generations.jsonl").read_text().splitlines())
     system.wait_log("sim1", "evaluated robot", timeout=60)

@@ -15,14 +15,19 @@ def test_two_workers_reproduce_the_single_process_run(system, tmp_path):
     single = tmp_path / "single"
     run_codesign(load_config(SMOKE), single)
     out = tmp_path / "distributed"
+    # rerun:=off as the README writes it (ROS reads it as the boolean false)
     manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
-                           f"output_dir:={out}")
+                           f"output_dir:={out}", "rerun:=off")
     system.start("w1", "trainer_worker", "worker_name:=w1")
     system.start("w2", "trainer_worker", "worker_name:=w2")
     assert manager.wait(timeout=300) == 0, system.log("manager")
     assert (single / "generations.jsonl").read_text() == (out / "generations.jsonl").read_text()
-    log = system.log("manager")
-    assert "trained by w1" in log and "trained by w2" in log  # both did work
+    assert not (out / "run.rrd").exists()  # rerun was off
+    # the nodes' run ends with the single-process run's summary
+    assert json.loads((out / "summary.json").read_text()) == \
+        json.loads((single / "summary.json").read_text())
+    workers = {json.loads(p.read_text())["worker"] for p in (out / "robots").glob("*.json")}
+    assert workers == {"w1", "w2"}
     for name in ("w1", "w2"):
         proc = system.procs[name]
         proc.send_signal(signal.SIGTERM)
@@ -146,6 +151,12 @@ def test_a_bad_parameter_stops_the_manager_with_a_clear_error(system, tmp_path):
     assert manager.wait(timeout=60) == 2
     log = system.log("manager")
     assert "unknown task 'Nowhere-v0'" in log and "Traceback" not in log
+    manager = system.start("manager2", "evolution_manager", "lease_timeout_s:=soon",
+                           f"output_dir:={tmp_path / 'run'}")
+    assert manager.wait(timeout=60) == 2
+    log = system.log("manager2")
+    assert "parameter lease_timeout_s must be a number, got 'soon'" in log
+    assert "Traceback" not in log
 
 
 def test_a_killed_manager_resumes_to_the_same_result(system, tmp_path):
@@ -189,7 +200,7 @@ def test_a_manager_without_workers_says_so_and_a_late_worker_finishes_the_run(
     while manager.poll() is None:
         rclpy.spin_once(ros_here, timeout_sec=0.1)
     assert manager.wait(timeout=300) == 0, system.log("manager")
-    assert "run finished: 5 robots trained" in system.log("manager")
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["robots_trained"] == 5
     for _ in range(20):  # what is still in flight
         rclpy.spin_once(ros_here, timeout_sec=0.05)
     # a user echoing the topics sees each newborn once, the population and the best robot

@@ -1,6 +1,7 @@
 """Two hosts on one machine: manager and trainer worker in network namespaces of their own,
 joined by a veth pair with private addresses. DDS runs over UDP on that link only (no shared
 memory, no real network interface); the worker trains every robot of a run for the manager."""
+import json
 import os
 import shutil
 import signal
@@ -81,8 +82,9 @@ def test_worker_in_another_namespace_trains_the_run(two_hosts, tmp_path):
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-    manager = logs["manager"].read_text()
-    assert "run finished: 3 robots trained" in manager
-    assert manager.count("trained by host-b") == 3
+    run = tmp_path / "run"
+    assert json.loads((run / "summary.json").read_text())["robots_trained"] == 3
+    robots = [json.loads(p.read_text()) for p in (run / "robots").glob("*.json")]
+    assert [r["worker"] for r in robots] == ["host-b"] * 3
     # the weights and results really crossed the link
     assert _rx_bytes(NS_A, VETH_A) > 10_000 and _rx_bytes(NS_B, VETH_B) > 10_000

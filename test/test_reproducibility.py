@@ -20,22 +20,21 @@ from codesign_ros.evolution import run_codesign
 ROOT = Path(__file__).resolve().parent.parent
 
 TRAIN = textwrap.dedent("""
-    import dataclasses, json, sys
+    import json, sys
     import numpy as np, torch
-    from codesign_ros.evolution import Job, init_seed, robot_seed, train_job
+    from codesign_ros.config import load_config
+    from codesign_ros.evolution import Job, train_job
     from codesign_ros.morphology import body_hash, random_body
-    from codesign_ros.policies import PolicyConfig
-    from codesign_ros.ppo import PPOConfig
     from codesign_ros.weights import data_sha256
     method, threads, before = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     torch.set_num_threads(threads)
-    ppo = PPOConfig(num_steps=64, num_envs=2, num_minibatches=2, update_epochs=2,
-                    num_updates=4, eval_interval=2)
+    cfg = load_config(task="Carrier-v1", method=method, ppo=dict(
+        num_steps=64, num_envs=2, num_minibatches=2, update_epochs=2, num_updates=4,
+        eval_interval=2))
     rng = np.random.default_rng(5)
     bodies = [body_hash(random_body((5, 5), rng)) for _ in range(3)]
     def job(i):
-        return Job(f"j{i}", i, "Carrier-v1", method, bodies[i], robot_seed(0, i), ppo,
-                   dataclasses.asdict(PolicyConfig()), None, init_seed(0, i))
+        return Job.for_robot(cfg, i, bodies[i], f"j{i}")
     for i in range(1, 1 + before):   # other jobs first: the process has a history
         train_job(job(i))
     r = train_job(job(0))

@@ -9,7 +9,6 @@ trained weights on /codesign/results. Restarted on the same output_dir, the mana
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 
@@ -21,7 +20,7 @@ from ..config import ConfigError, load_config
 from ..evolution import CoDesign, JobResult
 from ..leases import LeaseBook
 from ..viz import RunViz, parse_mode
-from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
+from ..wire import DEFAULT_MAX_BLOB, WireError, decode_json, encode_json
 from .common import (
     BEST,
     BEST_ROBOT,
@@ -110,9 +109,10 @@ class EvolutionManager(Node):
             self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
             self.viz.log_generation(report, self.run.config.task, self.run.config.method)
             self._publish_best(report)
-            self.get_logger().info(f"generation {report['generation']}: best "
-                                   f"{report['best_fitness']:.3f} mean {report['mean_fitness']:.3f} "
-                                   f"({report['robots_trained']}/{self.run.config.budget} robots)")
+            self.get_logger().info(
+                f"generation {report['generation']}: best {report['best_fitness']:.3f} mean "
+                f"{report['mean_fitness']:.3f} ({report['robots_trained']}/"
+                f"{self.run.config.budget} robots)")
         for robot in self.run.newborns():
             self.book.add(robot.job_id)
             if robot.id not in self.announced:
@@ -137,16 +137,8 @@ class EvolutionManager(Node):
         if job_id not in self.jobs:
             robot = next(r for r in self.run.newborns() if r.job_id == job_id)
             job = self.run.make_job(robot)
-            payload = {
-                "schema": "codesign_ros/job/1", "job_id": job.job_id, "robot_id": job.robot_id,
-                "task": job.task, "method": job.method, "body": job.body, "seed": job.seed,
-                "init_seed": job.init_seed, "ppo": dataclasses.asdict(job.ppo),
-                "policy": job.policy, "lease_timeout_s": self.book.timeout,
-                "init_sha256": None,
-            }
-            if job.init_weights is not None:
-                payload["init_sha256"] = check_blob(job.init_weights, 1 << 62)["sha256"]
-            self.jobs[job_id] = (encode_json("job", payload), job.init_weights)
+            self.jobs[job_id] = (encode_json("job", job.to_json(self.book.timeout)),
+                                 job.init_weights)
         return self.jobs[job_id]
 
     def _publish_population(self) -> None:
@@ -220,15 +212,8 @@ class EvolutionManager(Node):
 
     def on_result(self, msg: UInt8MultiArray) -> None:
         try:
-            blob = bytes(msg.data)
-            meta = check_blob(blob, self.max_blob, "result_meta")
-            result = JobResult(
-                job_id=meta["job_id"], robot_id=int(meta["robot_id"]),
-                fitness=float(meta["fitness"]), initial_return=float(meta["initial_return"]),
-                curve=json.loads(meta["curve"]), env_steps=int(meta["env_steps"]),
-                sim_steps=int(meta["sim_steps"]), wall_time=float(meta["wall_time"]),
-                weights=blob)
-        except (WireError, ValueError, KeyError) as exc:
+            result = JobResult.from_blob(bytes(msg.data), self.max_blob)
+        except WireError as exc:
             self.get_logger().error(f"dropped a result: {exc}")
             return
         try:
@@ -242,7 +227,7 @@ class EvolutionManager(Node):
             self.get_logger().warning(f"ignored a {kind} result for job {result.job_id}")
             return
         self.book.complete(result.job_id)
-        self.get_logger().info(f"robot {result.robot_id} trained by {meta['worker']}: fitness "
+        self.get_logger().info(f"robot {result.robot_id} trained by {result.worker}: fitness "
                                f"{result.fitness:.3f} ({self.run.robots_trained}/"
                                f"{self.run.config.budget})")
         self.jobs.pop(result.job_id, None)

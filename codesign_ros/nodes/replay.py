@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def load(path: Path, allow_truncated: bool) -> list[RecordedMessage]:
-    """The recording's messages, or ReplayError saying what is wrong with the file."""
+    """Read the recording's messages, or raise ReplayError saying what is wrong with the file."""
     try:
         return read_recording(path, allow_truncated=allow_truncated)
     except OSError as exc:  # a folder, unreadable, ...
@@ -127,7 +127,8 @@ class Replay(Node):
     """Publishes a schedule of recorded messages, each when its time comes.
 
     One timer, re-armed after every batch for the time left to the next message, so messages
-    go out on time without polling."""
+    go out on time without polling.
+    """
 
     def __init__(self, plan: list[tuple[float, RecordedMessage]], opts):
         super().__init__("replay")

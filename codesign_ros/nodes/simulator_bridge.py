@@ -271,7 +271,7 @@ class SimulatorBridge(Node):
 
     def _show(self, sid, robot_id, envs: LocalEnvs, actions: np.ndarray, reward, terminated,
               truncated, ret, stamp_s: float) -> dict:
-        """Publishes the first env's state; returns {leaf: (type, CDR bytes)} it published."""
+        """Publish the first env's state; return {leaf: (type, CDR bytes)} it published."""
         env = envs.envs[0]
         feats = env.graph_obs(envs.flats[0])
         src, dst = env.graph.edge_index
@@ -363,8 +363,10 @@ class SimulatorBridge(Node):
 
     # ---- recording ---------------------------------------------------------------------------
     def _start_recording(self, ev: Evaluation) -> RolloutRecorder | None:
-        """A recorder on a fresh file for ``ev``; None (and an error logged) if none can be made:
-        a failed recording never stops an evaluation."""
+        """Open a recorder on a fresh file for ``ev``; None (an error logged) if none can be.
+
+        A failed recording never stops an evaluation.
+        """
         m = ev.meta
         robot_id, generation = _int_or_none(m.get("robot_id")), _int_or_none(m.get("generation"))
         stem = ("" if generation is None else f"gen{generation:04d}-") + \
@@ -432,9 +434,11 @@ class SimulatorBridge(Node):
 
 
 def _claim(folder: Path, stem: str) -> Path:
-    """A new file folder/stem.mcap, or stem-2.mcap, ... if taken (a robot evaluated again, or
-    another bridge writing to the same folder); created exclusively, so no two writers share
-    one."""
+    """Create a new file folder/stem.mcap, or stem-2.mcap, ... if taken.
+
+    A name is taken when a robot is evaluated again, or another bridge writes to the same
+    folder; the file is created exclusively, so no two writers share one.
+    """
     for n in range(1, 10_000):
         path = folder / (f"{stem}.mcap" if n == 1 else f"{stem}-{n}.mcap")
         try:
@@ -446,7 +450,7 @@ def _claim(folder: Path, stem: str) -> Path:
 
 
 def _model(tensors: dict, envs: LocalEnvs):
-    """The policy a rollout or evaluate request carries, checked against the session."""
+    """Return the policy a rollout or evaluate request carries, checked against the session."""
     blob = tensors.get("model")
     if blob is None:
         raise ValueError("the request carries no tensor 'model'")

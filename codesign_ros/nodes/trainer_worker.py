@@ -9,7 +9,6 @@ simulator runs in this process unless ``simulator_bridges`` names bridges (round
 """
 from __future__ import annotations
 
-import json
 import os
 import socket
 import threading
@@ -20,11 +19,10 @@ from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
 from .. import weights
-from ..evolution import REPLAY_KEYS, Job, train_job
-from ..ppo import PPOConfig, TrainingCancelled
+from ..evolution import Job, train_job
+from ..ppo import TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
-from .common import (GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, declare,
-                     node_main)
+from .common import GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS, declare, node_main
 from .sim_client import BridgeClient, RemoteEnvs
 
 PARAMETERS = {
@@ -64,7 +62,7 @@ class TrainerWorker(Node):
         bridges = [b.strip() for b in str(p["simulator_bridges"]).split(",") if b.strip()]
         self.bridges = None
         if bridges:
-            self.bridges = BridgeClient(f"trainer_worker_sim_{os.getpid()}", bridges,
+            self.bridges = BridgeClient(f"{self.get_name()}_sim", bridges,
                                         float(p["bridge_timeout_s"]), self.max_blob,
                                         self.stopping.is_set)
         self.create_timer(float(p["poll_period_s"]), self.on_poll)
@@ -130,10 +128,7 @@ class TrainerWorker(Node):
                     self.job = None
                 return
         try:
-            ppo = PPOConfig(**job["ppo"])
-            task = Job(job_id=job["job_id"], robot_id=job["robot_id"], task=job["task"],
-                       method=job["method"], body=job["body"], seed=job["seed"], ppo=ppo,
-                       policy=job["policy"], init_weights=blob, init_seed=job["init_seed"])
+            task = Job.from_json(job, blob)
         except (TypeError, ValueError) as exc:
             self.get_logger().error(f"dropped job {job['job_id']}: {exc}")
             self._beat("released")
@@ -155,17 +150,9 @@ class TrainerWorker(Node):
                                                     bridge)
             res = train_job(job, on_eval=on_eval, should_stop=self.stopping.is_set,
                             make_envs=make_envs)
-            model = weights.from_bytes(res.weights)
-            replay = {k: v for k, v in weights.read_metadata(res.weights).items()
-                      if k in REPLAY_KEYS}
-            blob = weights.to_bytes(model, {
-                **replay, "schema": "codesign_ros/result_meta/1", "job_id": job.job_id,
-                "robot_id": job.robot_id, "method": job.method, "fitness": repr(res.fitness),
-                "initial_return": repr(res.initial_return), "curve": json.dumps(res.curve),
-                "env_steps": res.env_steps, "sim_steps": res.sim_steps,
-                "wall_time": repr(res.wall_time), "worker": self.name})
+            res.worker = self.name
             msg = UInt8MultiArray()
-            msg.data = blob
+            msg.data = res.to_blob(job.method)
             self.pub_result.publish(msg)
             self.get_logger().info(f"robot {job.robot_id}: fitness {res.fitness:.3f} sent")
         except TrainingCancelled:

@@ -22,7 +22,7 @@ FRAME = "world"
 
 
 def matrix(values: np.ndarray, labels: tuple[str, ...]) -> Float32MultiArray:
-    """A Float32MultiArray holding ``values`` (any shape) row-major, one labelled dim per axis."""
+    """Pack ``values`` (any shape) row-major in a Float32MultiArray, a labelled dim per axis."""
     values = np.ascontiguousarray(values, dtype=np.float32)
     if values.ndim != len(labels):
         raise ValueError(f"{values.ndim}-d values need {values.ndim} labels, got {labels}")
@@ -36,7 +36,7 @@ def matrix(values: np.ndarray, labels: tuple[str, ...]) -> Float32MultiArray:
 
 
 def from_matrix(msg: Float32MultiArray) -> np.ndarray:
-    """The array a ``matrix`` message holds."""
+    """Return the array a ``matrix`` message holds."""
     shape = tuple(d.size for d in msg.layout.dim)
     return np.asarray(msg.data, dtype=np.float32)[msg.layout.data_offset:].reshape(shape)
 
@@ -71,8 +71,10 @@ class SceneMarkers:
 
 
 def merge_rows(polygons: np.ndarray) -> np.ndarray:
-    """Axis-aligned voxel quads [V, 4, 2] (TL, TR, BR, BL) with each row's runs of touching
-    voxels merged into one quad; the area covered is the same."""
+    """Merge axis-aligned voxel quads [V, 4, 2] (TL, TR, BR, BL) row by row.
+
+    Each row's runs of touching voxels become one quad; the area covered is the same.
+    """
     order = np.lexsort((polygons[:, 0, 0], np.round(polygons[:, 0, 1], 6)))
     merged: list[np.ndarray] = []
     for quad in polygons[order]:
