@@ -7,7 +7,7 @@ RUN_DIR ?= runs/quick-thrower-gat-local
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 42
 
-.PHONY: setup run test test-fast bench clean
+.PHONY: setup run test test-fast lint bench clean
 
 setup:
 	@bash scripts/setup_env.sh
@@ -16,11 +16,17 @@ setup:
 run: setup
 	$(PY) scripts/run_system.py --task Thrower-v0 --method gat-local --config config/quick.yaml --out $(RUN_DIR) --workers 2
 
-test: setup
-	$(PY) -m pytest -q
+# the whole suite on every core (pytest-xdist; each worker on ROS domains of its own), after
+# the lint step; what .ci/run calls
+test: setup lint
+	$(PY) -m pytest -q -n $(shell nproc) --dist worksteal
 
-test-fast: setup
-	$(PY) -m pytest -q -m "not slow"
+# the edit-test loop: no node processes or other subprocesses, no learning tests
+test-fast: setup lint
+	$(PY) -m pytest -q -n $(shell nproc) -m "not slow and not processes"
+
+lint: setup
+	$(VENV)/bin/ruff check .
 
 bench: setup
 	$(PY) bench/run_all.py

@@ -23,7 +23,7 @@ from _system import Nodes
 
 
 def echo() -> None:
-    """The worker's side: receive, verify, send back."""
+    """Play the worker's side: receive, verify, send back."""
     import rclpy
     from std_msgs.msg import UInt8MultiArray
 

@@ -11,12 +11,11 @@ import json
 import time
 
 import torch
+from bench_ppo import BODY
 
 from codesign_ros.envs import EDGE_SCALE
 from codesign_ros.gat import dense_gat, reference_gat
 from codesign_ros.policies import make_actor_critic
-
-from bench_ppo import BODY
 
 
 def _time(fn, repeats):

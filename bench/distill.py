@@ -1,6 +1,7 @@
 """Can the GAT hold a gait at all? Distil a trained MLP's policy into each controller variant.
 
-    python bench/distill.py [--teacher results/learning_compare/runs/Walker-v0/mlp/walker-seed1.safetensors]
+    python bench/distill.py
+        [--teacher results/learning_compare/runs/Walker-v0/mlp/walker-seed1.safetensors]
 
 Separates "cannot represent" from "does not find": the teacher (an MLP trained by PPO, by
 default the learning benchmark's on the walker body) plays --episodes episodes on its task;

@@ -9,8 +9,8 @@ Gaussian mean, what fitness measures) at updates 0, --every, 2 --every, ... Bodi
 two-legged walker of the learning test and --random-bodies random 5x5 bodies (the same for every
 task and variant). Each run writes one JSON file under OUT/runs/ (and the trained robot's
 weights beside it, git-ignored: the parents of experiments/transfer.py), and a run whose JSON
-exists is not repeated, so an interrupted benchmark resumes; runs are ordered seed by seed, so a partial
-benchmark holds whole seeds. The summary prints, per task and variant, the mean and std over
+exists is not repeated, so an interrupted benchmark resumes; runs are ordered seed by seed, so a
+partial benchmark holds whole seeds. The summary prints, per task and variant, the mean and std over
 bodies x seeds of the deterministic return at each evaluation, the ratio of the mean at the last
 update to the MLP's, and the ratio of the mean gain over update 0 to the MLP's (returns on
 Carrier-v1 start negative, where the plain ratio means nothing and is left out), and the best
@@ -44,13 +44,14 @@ VARIANTS = {  # name: (method, PolicyConfig keys[, PPOConfig keys])
     # levers beyond the readout
     "gat-local/rows+lr1e-3": ("gat-local", {}, {"learning_rate": 1e-3}),
     "gat-local/shared+lr1e-3": ("gat-local", {"actor_head": "shared"}, {"learning_rate": 1e-3}),
+    "mlp+lr1e-3": ("mlp", {}, {"learning_rate": 1e-3}),  # the same lever for the baseline
 }
 DEFAULT_VARIANTS = ("mlp", "gat-local/rows", "gat-local/shared", "gat-local/shared+node-norm",
                     "gat-global/rows")
 
 
 def variant(name: str) -> tuple[str, dict, dict]:
-    """(method, PolicyConfig keys, PPOConfig keys) of a variant."""
+    """Return (method, PolicyConfig keys, PPOConfig keys) of a variant."""
     method, policy, *ppo = VARIANTS[name]
     return method, policy, (ppo[0] if ppo else {})
 TASKS = ("Walker-v0", "Carrier-v1")
@@ -99,10 +100,13 @@ def train_one(spec: dict) -> dict:
 
 
 def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
-    """Per task and variant: mean and std over runs of the deterministic return at each
+    """Summarize the runs under ``out``: return the summary and its markdown table.
+
+    Per task and variant: mean and std over runs of the deterministic return at each
     evaluation, and two comparisons with the MLP at the last update: the ratio of mean returns
     (meaningful where returns are positive) and the ratio of mean gains over update 0 (what
-    learning added; meaningful where returns start negative, as on Carrier-v1)."""
+    learning added; meaningful where returns start negative, as on Carrier-v1).
+    """
     runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
     runs = [r for r in runs if bodies is None or r["body"] in bodies]
     updates = sorted({u for r in runs for u, _ in r["curve"]})
@@ -206,9 +210,9 @@ def main(argv=None):
                       f"{r['variant']} {r['body']} seed {r['seed']}: "
                       + " ".join(f"{u}:{v:.2f}" for u, v in r["curve"])
                       + f" ({r['wall_s']:.0f}s)", flush=True)
-    bodies = args.summary_bodies.split(",") if args.summary_bodies else None
-    summary, md = summarize(out, variants, tasks, bodies)
-    write_summary(out, summary, md, "summary" + (f"-{'-'.join(bodies)}" if bodies else ""))
+    only = args.summary_bodies.split(",") if args.summary_bodies else None
+    summary, md = summarize(out, variants, tasks, only)
+    write_summary(out, summary, md, "summary" + (f"-{'-'.join(only)}" if only else ""))
     return summary
 
 

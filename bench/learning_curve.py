@@ -12,11 +12,10 @@ import argparse
 import json
 
 import numpy as np
+from bench_ppo import BODY
 
 from codesign_ros.policies import make_actor_critic
 from codesign_ros.ppo import PPOConfig, train_ppo
-
-from bench_ppo import BODY
 
 
 def main(argv=None):
@@ -31,12 +30,11 @@ def main(argv=None):
     body = np.array(json.loads(args.body)) if args.body else BODY
     model = make_actor_critic(args.method, body, args.task, seed=0)
     cfg = PPOConfig(num_updates=args.updates, eval_interval=args.every)
-    res = train_ppo(model, args.task, cfg, seed=args.seed,
-                    on_eval=lambda e: print(
-                        f"update {e['update']:4d}  steps {e['env_steps']:7d}  eval return "
-                        f"{e['eval_return']:8.3f}  training return (last 10 episodes) "
-                        f"{e['train_return'] if e['train_return'] is None else round(e['train_return'], 3)}",
-                        flush=True))
+    res = train_ppo(model, args.task, cfg, seed=args.seed, on_eval=lambda e: print(
+        f"update {e['update']:4d}  steps {e['env_steps']:7d}  eval return "
+        f"{e['eval_return']:8.3f}  training return (last 10 episodes) "
+        f"{e['train_return'] if e['train_return'] is None else round(e['train_return'], 3)}",
+        flush=True))
     print(f"{args.method} on {args.task}: fitness {res.fitness:.3f}, initial "
           f"{res.initial_return:.3f}, {res.wall_time:.0f} s, "
           f"{res.sim_steps / res.wall_time:.0f} sim steps/s")

@@ -1,6 +1,6 @@
 """Run every benchmark in bench/ and print one table of ratios (all measured in this run).
 
-    python bench/run_all.py [--updates 20]     (make bench)
+python bench/run_all.py [--updates 20]     (make bench)
 """
 from __future__ import annotations
 

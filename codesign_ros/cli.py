@@ -1,9 +1,9 @@
 """Command line.
 
-    python -m codesign_ros run --task T --method M --config C --out DIR [--rerun MODE]
-    python -m codesign_ros evaluate WEIGHTS.safetensors... [--task T] [--seed S] [--rerun MODE]
-    python -m codesign_ros plot RUN_DIR... --out FIG [--gallery GALLERY]
-    python -m codesign_ros replay FILE.mcap [--rate R] [--loop] [--start S] [--rerun] ...
+python -m codesign_ros run --task T --method M --config C --out DIR [--rerun MODE]
+python -m codesign_ros evaluate WEIGHTS.safetensors... [--task T] [--seed S] [--rerun MODE]
+python -m codesign_ros plot RUN_DIR... --out FIG [--gallery GALLERY]
+python -m codesign_ros replay FILE.mcap [--rate R] [--loop] [--start S] [--rerun] ...
 """
 from __future__ import annotations
 

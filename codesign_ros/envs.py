@@ -88,7 +88,7 @@ class ObsLayout:
         return self.pre + self.post
 
     def task_columns(self) -> np.ndarray:
-        """Indices of the task's own (body-independent) features, in order."""
+        """Return the indices of the task's own (body-independent) features, in order."""
         start = self.pre + 2 * self.num_points
         return np.concatenate([np.arange(self.pre), np.arange(start, start + self.post)])
 
@@ -205,8 +205,11 @@ class RobotEnv:
                               axis=1).astype(np.float32)
 
     def scene(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
-        """Every simulator object now, voxel by voxel: (name, materials [V], polygons [V, 4, 2]
-        world corners in drawing order TL, TR, BR, BL). The robot is among them as "robot"."""
+        """Return every simulator object now, voxel by voxel.
+
+        Each is (name, materials [V], polygons [V, 4, 2] world corners in drawing order TL, TR,
+        BR, BL). The robot is among them as "robot".
+        """
         if self._voxels is None:
             self._voxels = {name: object_voxels(obj.get_structure())
                             for name, obj in self._sim_env.world.objects.items()}

@@ -12,10 +12,10 @@ for a target node i, its in-neighbours j and a self-loop:
 where the self-loop's edge feature is the mean of node i's incoming edge features (PyG's
 ``fill_value='mean'``). Our edge features are scaled position offsets, e_ji = s (p_j - p_i), so
 with q = p (W_e^T a_edge) [B, N, H] the edge term is s (q_j - q_i), and the self-loop's term is
-s (mean_{j in N(i)} q_j - q_i). Writing u = a_src.x' + s q and w = a_dst.x' - s q,
+s (mean_{j in N(i)} q_j - q_i). Writing u = a_src.x' + s q and v = a_dst.x' - s q,
 
-    l_ij = LeakyReLU(u_j + w_i)                     on every edge j -> i
-    l_ii = LeakyReLU(u_i + w_i + s (mean_in q - q)_i)
+    l_ij = LeakyReLU(u_j + v_i)                     on every edge j -> i
+    l_ii = LeakyReLU(u_i + v_i + s (mean_in q - q)_i)
 
 so the logits are one broadcast sum [B, H, N, N] plus a diagonal, masked to the graph's edges
 (-inf elsewhere): no gathers or scatters. a_src.x' = x (W^T a_src) is folded into one [F, H]
@@ -72,9 +72,12 @@ def dense_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor, scale: f
 
 def dense_gat_pair(first: GATConv, second: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor,
                    scale: float) -> tuple[Tensor, Tensor]:
-    """Two GATConv layers of the same shape on the same inputs (the actor's and the critic's),
-    computed as one layer with both sets of heads: heads are independent, so this is exact and
-    halves the number of tensor operations. Returns what dense_gat returns for each."""
+    """Run two GATConv layers of the same shape on the same inputs, as one layer.
+
+    The two are the actor's and the critic's; the one layer has both sets of heads: heads are
+    independent, so this is exact and halves the number of tensor operations. Returns what
+    dense_gat returns for each.
+    """
     if not (first.concat and second.concat and first.heads == second.heads
             and first.out_channels == second.out_channels):
         raise ValueError("dense_gat_pair needs two concatenating GATConv of the same shape")
@@ -114,7 +117,7 @@ def _dense(w, att_src, att_dst, w_edge, att_edge, heads, ch, concat, bias, slope
 
 def reference_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor,
                   scale: float) -> Tensor:
-    """The same through PyG's GATConv: the batch as one disjoint graph of B*N nodes."""
+    """Compute dense_gat through PyG's GATConv: the batch as one disjoint graph of B*N nodes."""
     b, n, f = x.shape
     e = graph.edge_index.shape[1]
     offsets = (torch.arange(b) * n).repeat_interleave(e)

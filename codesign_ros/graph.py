@@ -94,8 +94,11 @@ def _neighbours(body: np.ndarray):
 
 
 def _walk(body: np.ndarray):
-    """ObjectCreator's walk over the filled cells of any structure: the point masses' lattice
-    corners in simulator order, and each filled cell's four corner points (TL, TR, BL, BR)."""
+    """Walk over the filled cells of any structure as ObjectCreator does.
+
+    The walk gives the point masses' lattice corners in simulator order, and each filled cell's
+    four corner points (TL, TR, BL, BR).
+    """
     rows, cols = body.shape
     has = _neighbours(body)
     corners: dict[tuple[int, int], list[int | None]] = {}
@@ -122,10 +125,14 @@ def _walk(body: np.ndarray):
             bot_left = (bot and has(r + 1, c - 1)) or (left and has(r + 1, c - 1))
             bot_right = (bot and has(r + 1, c + 1)) or (right and has(r + 1, c + 1))
             candidates = {
-                TL: [(top, (r - 1, c), BL), (left, (r, c - 1), TR), (top_left, (r - 1, c - 1), BR)],
-                TR: [(top, (r - 1, c), BR), (right, (r, c + 1), TL), (top_right, (r - 1, c + 1), BL)],
-                BL: [(bot, (r + 1, c), TL), (left, (r, c - 1), BR), (bot_left, (r + 1, c - 1), TR)],
-                BR: [(bot, (r + 1, c), TR), (right, (r, c + 1), BL), (bot_right, (r + 1, c + 1), TL)],
+                TL: [(top, (r - 1, c), BL), (left, (r, c - 1), TR),
+                     (top_left, (r - 1, c - 1), BR)],
+                TR: [(top, (r - 1, c), BR), (right, (r, c + 1), TL),
+                     (top_right, (r - 1, c + 1), BL)],
+                BL: [(bot, (r + 1, c), TL), (left, (r, c - 1), BR),
+                     (bot_left, (r + 1, c - 1), TR)],
+                BR: [(bot, (r + 1, c), TR), (right, (r, c + 1), BL),
+                     (bot_right, (r + 1, c + 1), TL)],
             }
             mine: list[int | None] = [None, None, None, None]
             corners[(r, c)] = mine
@@ -144,8 +151,11 @@ def _walk(body: np.ndarray):
 
 
 def object_voxels(structure) -> tuple[np.ndarray, np.ndarray]:
-    """(materials [V], corner point indices [V, 4] as TL, TR, BL, BR) of any simulator object's
-    structure (the ground and boxes included), in the order the simulator numbers its points."""
+    """Return the voxels of any simulator object's structure (the ground and boxes included).
+
+    They are (materials [V], corner point indices [V, 4] as TL, TR, BL, BR), in the order the
+    simulator numbers its points.
+    """
     structure = np.asarray(structure)
     _, cells, corners = _walk(structure)
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
@@ -212,7 +222,10 @@ def node_correspondence(child, parent) -> np.ndarray:
 
 
 def actuator_correspondence(child, parent) -> np.ndarray:
-    """For each child actuator, the parent actuator in the same voxel cell, or -1. Shape [A_child]."""
+    """Return, for each child actuator, the parent actuator in the same voxel cell, or -1.
+
+    Shape [A_child].
+    """
     child, parent = _graph(child), _graph(parent)
     lookup = {tuple(cell): i for i, cell in enumerate(parent.actuator_cells.tolist())}
     return np.array([lookup.get(tuple(cell), -1) for cell in child.actuator_cells.tolist()],

@@ -73,8 +73,11 @@ def _map_actor_outputs(child: ActorCritic, parent: ActorCritic, act_match: np.nd
 
 
 def flat_column_map(child_layout, parent_layout, node_match: np.ndarray) -> np.ndarray:
-    """For each column of the child's flat observation, the parent's column with the same
-    meaning, or -1: task columns one to one, x/y columns of matched nodes. Shape [D_child]."""
+    """Return, for each column of the child's flat observation, a parent column or -1.
+
+    The parent column is the one with the same meaning: task columns one to one, x/y columns of
+    matched nodes. Shape [D_child].
+    """
     cols = np.full(child_layout.dim, -1, dtype=np.int64)
     cols[child_layout.task_columns()] = parent_layout.task_columns()
     for i, j in enumerate(node_match):
@@ -90,8 +93,11 @@ def _map_first_layer(dst: torch.nn.Linear, src: torch.nn.Linear, columns: np.nda
 
 
 def _map_normalizer(dst, src, match: np.ndarray) -> None:
-    """Statistics of element i of the normaliser's first axis <- the parent's match[i];
-    fresh where match[i] is -1."""
+    """Copy the parent normaliser's statistics into the child's along the first axis.
+
+    Statistics of element i of the normaliser's first axis <- the parent's match[i]; fresh
+    where match[i] is -1.
+    """
     for name in ("mean", "var", "count"):
         _copy_rows(getattr(dst, name), getattr(src, name), match)
     new = np.flatnonzero(match < 0)
@@ -101,7 +107,7 @@ def _map_normalizer(dst, src, match: np.ndarray) -> None:
 
 def map_weights(parent_actor_critic: ActorCritic, parent_body, child_body, task: str,
                 seed: int | None = None, return_mapping: bool = False):
-    """The child's initial actor-critic, inherited from the parent's (see module docstring).
+    """Return the child's initial actor-critic, inherited from the parent's (module docstring).
 
     GAT parents get MapWeights, MLP parents the Harada & Iba transfer. ``seed`` fixes the fresh
     rows of new actuators (and new MLP input columns).

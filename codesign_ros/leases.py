@@ -34,7 +34,7 @@ class LeaseBook:
             self.queue.append(job_id)
 
     def lease(self, worker: str) -> Lease | None:
-        """The next queued job for ``worker``, or None (call expire() first to requeue)."""
+        """Return the next queued job for ``worker``, or None (call expire() first to requeue)."""
         if not self.queue:
             return None
         job_id = self.queue.pop(0)
@@ -51,7 +51,7 @@ class LeaseBook:
         return True
 
     def release(self, job_id: str, worker: str) -> bool:
-        """A worker gives a lease back (shutdown): the job returns to the front of the queue."""
+        """Give a worker's lease back (shutdown): the job returns to the front of the queue."""
         lease = self.leases.get(job_id)
         if lease is None or lease.worker != worker:
             return False
@@ -60,7 +60,7 @@ class LeaseBook:
         return True
 
     def complete(self, job_id: str) -> str:
-        """'accepted' the first time a job's result arrives, else 'duplicate' or 'unknown'."""
+        """Return 'accepted' for a job's first result to arrive, else 'duplicate' or 'unknown'."""
         if job_id in self.done:
             return "duplicate"
         if job_id not in self.leases and job_id not in self.queue:

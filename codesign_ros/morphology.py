@@ -69,7 +69,7 @@ def validation_error(body) -> str | None:
 
 
 def is_valid(body) -> bool:
-    """True when EvoGym can simulate ``body`` as one actuated robot."""
+    """Return True when EvoGym can simulate ``body`` as one actuated robot."""
     return validation_error(body) is None
 
 
@@ -82,7 +82,10 @@ def check_body(body) -> np.ndarray:
 
 
 def body_hash(body) -> str:
-    """A stable, readable key for a body: its shape and its materials row-major, e.g. '2x2:3011'."""
+    """Return a stable, readable key for a body.
+
+    The key is its shape and its materials row-major, e.g. '2x2:3011'.
+    """
     arr = _as_body(body)
     return f"{arr.shape[0]}x{arr.shape[1]}:" + "".join(str(int(v)) for v in arr.ravel())
 

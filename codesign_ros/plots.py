@@ -65,7 +65,7 @@ class Run:
         return np.array([r["best_fitness"] for r in self.reports], dtype=float)
 
     def best_robot(self) -> dict:
-        """The fittest robot of the whole run (ties: the lowest id, as best.json)."""
+        """Return the fittest robot of the whole run (ties: the lowest id, as best.json)."""
         robots = [r for rep in self.reports for r in rep["robots"]]
         return max(robots, key=lambda r: (r["fitness"], -r["id"]))
 
@@ -151,8 +151,10 @@ def _color(method: str, others: list[str]) -> str:
 
 
 def aggregate(runs: list[Run]) -> dict[tuple[str, str], Curve]:
-    """Mean and std of best fitness per generation for each (task, method), over the runs
-    that reached that generation."""
+    """Return the mean and std of best fitness per generation for each (task, method).
+
+    Each generation's mean and std are over the runs that reached that generation.
+    """
     groups: dict[tuple[str, str], list[Run]] = {}
     for run in runs:
         groups.setdefault((run.task, run.method), []).append(run)
@@ -191,8 +193,11 @@ def _new_figure(width: float, height: float) -> Figure:
 
 
 def plot_curves(run_dirs, out) -> dict[tuple[str, str], Curve]:
-    """Best fitness per generation, mean +-1 std over runs: one panel per task, one curve per
-    method. Writes FIG.png and FIG.svg; returns the curves drawn, keyed by (task, method)."""
+    """Plot best fitness per generation, mean +-1 std over runs.
+
+    One panel per task, one curve per method. Writes FIG.png and FIG.svg; returns the curves
+    drawn, keyed by (task, method).
+    """
     runs = load_runs(run_dirs)
     curves = aggregate(runs)
     tasks = list(dict.fromkeys(task for task, _ in curves))     # curves are in panel order
@@ -254,9 +259,12 @@ def draw_body(ax, body: np.ndarray) -> None:
 
 
 def plot_gallery(run_dirs, out) -> dict[Path, dict]:
-    """The best body of each run: rows = (task,) method, columns = runs by seed, each tile
-    titled with its seed and fitness. Writes FIG.png and FIG.svg; returns each run's best robot
-    (its generations.jsonl entry), keyed by run folder."""
+    """Draw the best body of each run, one tile per run.
+
+    Rows = (task,) method, columns = runs by seed, each tile titled with its seed and fitness.
+    Writes FIG.png and FIG.svg; returns each run's best robot (its generations.jsonl entry),
+    keyed by run folder.
+    """
     runs = load_runs(run_dirs)
     rows: dict[tuple[str, str], list[Run]] = {}
     for run in sorted(runs, key=lambda r: (_group_key(r.task, r.method), r.seed, str(r.path))):

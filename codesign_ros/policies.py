@@ -34,8 +34,8 @@ import contextlib
 from dataclasses import dataclass
 
 import numpy as np
-import torch.nn.functional as F
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.nn import GATConv
 
@@ -51,10 +51,13 @@ NODE_NORMS = ("channel", "node")
 
 @contextlib.contextmanager
 def pinned_threads(n: int):
-    """Run torch ops on ``n`` intra-op threads inside the block. The result of a reduction (an
-    orthogonal init's QR, a matmul) can depend on the thread count in its last bits, and a
-    chaotic simulator grows such bits into different returns, so everything that must give the
-    same numbers in any process (building, training, evaluating a policy) runs pinned."""
+    """Run torch ops on ``n`` intra-op threads inside the block.
+
+    The result of a reduction (an orthogonal init's QR, a matmul) can depend on the thread count
+    in its last bits, and a chaotic simulator grows such bits into different returns, so
+    everything that must give the same numbers in any process (building, training, evaluating a
+    policy) runs pinned.
+    """
     before = torch.get_num_threads()
     torch.set_num_threads(int(n))
     try:
@@ -105,10 +108,13 @@ class PolicyConfig:
 
 
 class RunningNorm(nn.Module):
-    """Running mean and variance of each element of a trailing ``shape`` (parallel Welford),
-    like VecNormalize. ``shape`` is a feature count (one statistic per column) or e.g. (N, F)
-    (one per node and channel). Every element keeps its own sample count, so statistics mapped
-    in from a parent (inheritance.py) and fresh ones each move at their own pace."""
+    """Running mean and variance of each element of a trailing ``shape``, like VecNormalize.
+
+    The statistics are updated by parallel Welford. ``shape`` is a feature count (one statistic
+    per column) or e.g. (N, F) (one per node and channel). Every element keeps its own sample
+    count, so statistics mapped in from a parent (inheritance.py) and fresh ones each move at
+    their own pace.
+    """
 
     def __init__(self, shape, clip: float = 10.0, eps: float = 1e-8):
         super().__init__()
@@ -310,7 +316,7 @@ class GATActorCritic(ActorCritic):
 
 def make_actor_critic(method: str, body, task: str, config: PolicyConfig | None = None,
                       seed: int | None = None) -> ActorCritic:
-    """A freshly initialised actor-critic of ``method`` for ``body`` on ``task``.
+    """Return a freshly initialised actor-critic of ``method`` for ``body`` on ``task``.
 
     With ``seed`` the initial weights depend on it alone (the global torch RNG is untouched),
     in any process: they are drawn on one thread (see ``pinned_threads``).

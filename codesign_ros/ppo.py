@@ -138,16 +138,22 @@ class _RewardScaler:
 
 
 def evaluate(model: ActorCritic, env, seed: int) -> tuple[float, int]:
-    """(return, steps) of one full-length episode of the deterministic policy (raw task reward)
-    in ``env``, a batch of one environment without auto-reset."""
+    """Return (return, steps) of one full-length episode of the deterministic policy.
+
+    The episode is played in ``env``, a batch of one environment without auto-reset; the return
+    is of the raw task reward.
+    """
     return env.evaluate(model, seed)
 
 
 def evaluate_policy(model: ActorCritic, seed: int, action_mode: str = "centered",
                     threads: int = 1, episode_steps: int | None = None) -> tuple[float, int]:
-    """(return, steps) of one episode of ``model``'s deterministic policy on its own task and
-    body, in a fresh environment reset with ``seed``, on ``threads`` torch threads: exactly the
-    evaluation training made when the seed, action mode and thread count are training's."""
+    """Return (return, steps) of one episode of ``model``'s deterministic policy.
+
+    The episode is on the model's own task and body, in a fresh environment reset with ``seed``,
+    on ``threads`` torch threads: exactly the evaluation training made when the seed, action
+    mode and thread count are training's.
+    """
     env = LocalEnvs(EnvSpec(model.task, model.body.tolist(), 1, model.obs_kind, action_mode,
                             episode_steps))
     was_training = model.training
@@ -161,7 +167,7 @@ def evaluate_policy(model: ActorCritic, seed: int, action_mode: str = "centered"
 
 
 def evaluation_seed(seed: int) -> int:
-    """The episode seed of a training run's deterministic evaluations."""
+    """Return the episode seed of a training run's deterministic evaluations."""
     return derive_seed(seed, 3)
 
 
@@ -171,6 +177,7 @@ def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
               should_stop: Callable[[], bool] | None = None,
               make_envs: Callable[[EnvSpec], object] = LocalEnvs) -> TrainResult:
     """Train ``model`` in place with PPO on ``task``; the result depends only on ``seed``.
+
     The model ends holding the weights of its best evaluation (``TrainResult.best_update``).
 
     ``on_eval`` is called with each curve entry as it is measured (progress reports);
@@ -232,7 +239,8 @@ def _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start):
     run_eval(0)
     for update in range(1, cfg.num_updates + 1):
         if cfg.anneal_lr:
-            optimizer.param_groups[0]["lr"] = cfg.learning_rate * (1 - (update - 1) / cfg.num_updates)
+            optimizer.param_groups[0]["lr"] = (
+                cfg.learning_rate * (1 - (update - 1) / cfg.num_updates))
         # The policy and the normaliser are constant during a rollout, so the batch plays it
         # whole (one message when the simulator is remote); values and truncation bootstraps
         # are computed for the whole rollout at once.
@@ -316,7 +324,8 @@ def _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf, rew_buf, 
             ratio = (logp - b_logp[mb]).exp()
             a = b_adv[mb]
             a = (a - a.mean()) / (a.std() + 1e-8)
-            pg_loss = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef) * a).mean()
+            pg_loss = -torch.min(ratio * a,
+                                 ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef) * a).mean()
             if cfg.clip_value_loss:
                 v_clip = b_val[mb] + (value - b_val[mb]).clamp(-cfg.clip_coef, cfg.clip_coef)
                 v_loss = 0.5 * torch.max((value - b_ret[mb]) ** 2, (v_clip - b_ret[mb]) ** 2).mean()

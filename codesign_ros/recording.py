@@ -66,7 +66,7 @@ class RecordedMessage(NamedTuple):
 # --- message definitions -------------------------------------------------------------------
 
 def message_type_name(msg_or_type) -> str:
-    """ "pkg/msg/Type" of an rclpy message instance or class."""
+    """Return the type name ("pkg/msg/Type") of an rclpy message instance or class."""
     cls = msg_or_type if isinstance(msg_or_type, type) else type(msg_or_type)
     parts = cls.__module__.split(".")
     if len(parts) < 2 or not hasattr(cls, "get_fields_and_field_types"):
@@ -113,10 +113,10 @@ def _msg_spec(type_name: str) -> tuple[str, tuple[str, ...]]:
 
 @lru_cache(maxsize=None)
 def message_definition(type_name: str) -> str:
-    """Complete ros2msg definition of `type_name` ("pkg/msg/Type"), as rosbag2 writes it.
+    r"""Complete ros2msg definition of `type_name` ("pkg/msg/Type"), as rosbag2 writes it.
 
     The type's .msg text first, then each type it uses, depth first in sorted order, once
-    each, after "\\n" + 80 "=" + "\\nMSG: pkg/Type\\n".
+    each, after "\n" + 80 "=" + "\nMSG: pkg/Type\n".
     """
     seen: set[str] = set()
 
@@ -239,12 +239,15 @@ class RolloutRecorder:
         return channel_id
 
     def write(self, topic: str, msg, sim_time_s: float) -> None:
-        """Records `msg` (an rclpy message) on `topic` at simulated time `sim_time_s` (s, >= 0)."""
+        """Record `msg` (an rclpy message) on `topic` at simulated time `sim_time_s` (s, >= 0)."""
         self.write_serialized(topic, type(msg), serialize_message(msg), sim_time_s)
 
     def write_serialized(self, topic: str, cls: type, data: bytes, sim_time_s: float) -> None:
-        """Records a message of type `cls` already serialized to CDR (what `serialize_message`
-        gives and a publisher sends), so a message published and recorded is serialized once."""
+        """Record a message of type `cls` already serialized to CDR.
+
+        `data` is what `serialize_message` gives and a publisher sends, so a message published
+        and recorded is serialized once.
+        """
         if self._closed:
             raise RecordingError(f"{self.path}: write after close")
         if not (sim_time_s >= 0.0 and math.isfinite(sim_time_s)):
@@ -259,7 +262,7 @@ class RolloutRecorder:
         self._file.flush()
 
     def close(self) -> None:
-        """Writes the last chunk, indexes and footer; safe to call twice."""
+        """Write the last chunk, indexes and footer; safe to call twice."""
         if self._closed:
             return
         self._closed = True
@@ -285,7 +288,7 @@ def _message_class(type_name: str):
 
 
 def _records(path: Path, allow_truncated: bool):
-    """The file's records in order (chunks opened), ending with its Footer.
+    """Yield the file's records in order (chunks opened), ending with its Footer.
 
     Raises RecordingError unless the file is complete; with allow_truncated, a file that just
     stops (a crash mid-recording) ends quietly after its last complete record.
@@ -382,7 +385,7 @@ def _channel_class(path: Path, channel_id: int, channels: dict, schemas: dict) -
 
 
 def recording_metadata(path) -> dict[str, str]:
-    """The "codesign_ros" metadata record of a recording (task, method, versions, ...).
+    """Return the "codesign_ros" metadata record of a recording (task, method, versions, ...).
 
     Reads only as far as that record (it precedes every message), so it also works on a
     file cut short by a crash.

@@ -35,7 +35,7 @@ def log_prob(mean, log_std, actions):
 
 
 def derive_seed(*parts: int) -> int:
-    """A 32-bit seed that depends on ``parts`` alone (numpy SeedSequence)."""
+    """Return a 32-bit seed that depends on ``parts`` alone (numpy SeedSequence)."""
     return int(np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(1)[0])
 
 
@@ -137,9 +137,11 @@ class LocalEnvs:
     def rollout(self, model, obs: np.ndarray, gen: torch.Generator, steps: int,
                 should_stop: Callable[[], bool] | None = None,
                 on_step: Callable[[Step, np.ndarray], None] | None = None) -> Rollout:
-        """Play ``steps`` batched steps from ``obs`` with actions sampled from ``model``'s policy
-        by ``gen``; the policy stays fixed during the rollout. ``on_step(step, actions)`` sees
-        every step (a bridge shows them)."""
+        """Play ``steps`` batched steps from ``obs`` with actions from ``model``'s policy.
+
+        The actions are sampled by ``gen``; the policy stays fixed during the rollout.
+        ``on_step(step, actions)`` sees every step (a bridge shows them).
+        """
         b = self.num_envs
         obs_buf = np.zeros((steps,) + obs.shape, dtype=np.float32)
         act_buf = torch.zeros((steps, b, self.envs[0].num_actuators))
@@ -166,8 +168,11 @@ class LocalEnvs:
         return Rollout(obs_buf, act_buf, logp_buf, rewards, terminated, truncated, final, obs)
 
     def evaluate(self, model, seed: int) -> tuple[float, int]:
-        """(return, steps) of one full-length episode of the deterministic policy (the
-        Gaussian mean) in the first environment, reset with ``seed``; raw task reward."""
+        """Return (return, steps) of one full-length episode of the deterministic policy.
+
+        The deterministic policy is the Gaussian mean; the episode is played in the first
+        environment, reset with ``seed``; the return is of the raw task reward.
+        """
         if self.spec.reset_seed is not None or self.num_envs != 1:
             raise ValueError("evaluate() needs a batch of one environment without auto-reset")
         obs = self.reset([seed])

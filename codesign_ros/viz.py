@@ -1,5 +1,7 @@
-"""Rerun views of co-design runs: fitness per generation, the living bodies, rollouts voxel by
-voxel with the GAT's attention on the body graph, and the simulator bridge's MCAP recordings.
+"""Rerun views of co-design runs.
+
+The views show fitness per generation, the living bodies, rollouts voxel by voxel with the GAT's
+attention on the body graph, and the simulator bridge's MCAP recordings.
 
 One Rerun recording per run folder (its id is a UUID of the folder's absolute path, so a resumed
 run continues the same recording in a viewer). Entity paths:
@@ -70,8 +72,10 @@ def _rerun_executable() -> str | None:
 
 @lru_cache(maxsize=1)
 def disable_analytics() -> None:
-    """Opt this user out of Rerun's usage analytics (``rerun analytics disable``), once per
-    process; the Viewers this user starts then send nothing."""
+    """Opt this user out of Rerun's usage analytics (``rerun analytics disable``).
+
+    This is done once per process; the Viewers this user starts then send nothing.
+    """
     script = _rerun_executable()
     cli = [script] if script else [sys.executable, "-m", "rerun_cli"]
     try:
@@ -98,7 +102,7 @@ def parse_mode(value: str) -> tuple[str, str | None]:
 
 
 def _open_stream(recording_id: str, mode: str, rrd: Path | None, url: str | None):
-    """A RecordingStream writing to ``rrd`` and, for spawn/connect, streaming to a viewer."""
+    """Open a RecordingStream writing to ``rrd`` and, for spawn/connect, streaming to a viewer."""
     if mode not in MODES or mode == "off":
         raise ValueError(f"mode must be one of {', '.join(MODES[1:])}, got {mode!r}")
     disable_analytics()
@@ -141,8 +145,11 @@ def material_colors(materials: np.ndarray) -> np.ndarray:
 
 
 def body_polygons(body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(materials [V], corners [V, 4, 2] as TL TR BR BL) of a body at rest, in voxel units with
-    its bottom-left corner at the origin and y up; voxels row-major from the top."""
+    """Return (materials [V], corners [V, 4, 2] as TL TR BR BL) of a body at rest.
+
+    The corners are in voxel units with the body's bottom-left corner at the origin and y up;
+    the voxels are row-major from the top.
+    """
     body = np.asarray(body)
     rows = body.shape[0]
     cells = np.argwhere(body != EMPTY)
@@ -155,7 +162,9 @@ def body_polygons(body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def voxel_mesh(materials: np.ndarray, polygons: np.ndarray, offset=(0.0, 0.0)) -> rr.Mesh3D:
     """Two triangles per voxel (TL TR BR, TL BR BL) at z = 0, coloured by material.
-    materials [V], polygons [V, 4, 2] (TL TR BR BL, as RobotEnv.scene gives them)."""
+
+    materials [V], polygons [V, 4, 2] (TL TR BR BL, as RobotEnv.scene gives them).
+    """
     v = len(materials)
     pos = np.zeros((4 * v, 3), dtype=np.float32)
     pos[:, :2] = np.asarray(polygons, dtype=np.float64).reshape(-1, 2) + np.asarray(offset)
@@ -167,7 +176,7 @@ def voxel_mesh(materials: np.ndarray, polygons: np.ndarray, offset=(0.0, 0.0)) -
 
 
 def _viridis(x: np.ndarray) -> np.ndarray:
-    """x in [0, 1] -> [.., 3] uint8, a five-stop approximation of matplotlib's viridis."""
+    """Map x in [0, 1] to [.., 3] uint8, a five-stop approximation of matplotlib's viridis."""
     t = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0) * (len(_VIRIDIS) - 1)
     i = np.minimum(t.astype(int), len(_VIRIDIS) - 2)
     f = (t - i)[..., None]
@@ -177,7 +186,9 @@ def _viridis(x: np.ndarray) -> np.ndarray:
 def attention_lines(positions: np.ndarray, edge_index: np.ndarray, alpha: np.ndarray,
                     voxel: float) -> rr.LineStrips3D:
     """Half-edges coloured and sized by attention (module docstring).
-    positions [N, 2] world, edge_index [2, E] (source j, target i), alpha [E]."""
+
+    positions [N, 2] world, edge_index [2, E] (source j, target i), alpha [E].
+    """
     src, dst = np.asarray(edge_index)
     alpha = np.asarray(alpha, dtype=np.float64)
     indegree = np.bincount(dst, minlength=len(positions))
@@ -212,11 +223,12 @@ def _blueprint(population_eye: tuple[float, float, float] | None,
 # --- a run ---------------------------------------------------------------------------------
 
 class RunViz:
-    """The Rerun view of one run folder: ``save`` writes <out_dir>/run.rrd; ``spawn`` also starts
-    a viewer and streams to it, ``connect`` streams to the viewer at ``url`` (default
-    rerun+http://127.0.0.1:9876/proxy); ``off`` does nothing. ``rrd`` names another file to
-    write. A resumed run's file is written again from the start (``sync`` replays
-    generations.jsonl).
+    """The Rerun view of one run folder.
+
+    ``save`` writes <out_dir>/run.rrd; ``spawn`` also starts a viewer and streams to it,
+    ``connect`` streams to the viewer at ``url`` (default rerun+http://127.0.0.1:9876/proxy);
+    ``off`` does nothing. ``rrd`` names another file to write. A resumed run's file is written
+    again from the start (``sync`` replays generations.jsonl).
 
         with RunViz("runs/x", "save") as viz:
             viz.log_generation(report, "Walker-v0", "gat-local")
@@ -252,8 +264,11 @@ class RunViz:
                                 make_default=True)
 
     def log_generation(self, report: dict, task: str, method: str) -> None:
-        """A generation report (CoDesign.finish_generation): best and mean fitness at
-        generation g, and the bodies of its population, best first, in a grid."""
+        """Log a generation report (CoDesign.finish_generation).
+
+        The report gives best and mean fitness at generation g, and the bodies of its
+        population, best first, in a grid.
+        """
         if self.rec is None:
             return
         rec, g = self.rec, int(report["generation"])
@@ -302,8 +317,10 @@ class RunViz:
         rec.flush(timeout_sec=0.0)  # start writing; never wait on a viewer here
 
     def sync(self) -> int:
-        """Logs the reports of <out_dir>/generations.jsonl not logged yet; returns how many.
-        (For run_codesign's progress callback, which reports only text.)"""
+        """Log the reports of <out_dir>/generations.jsonl not logged yet; return how many.
+
+        (For run_codesign's progress callback, which reports only text.)
+        """
         if self.rec is None:
             return 0
         try:
@@ -322,11 +339,14 @@ class RunViz:
     def log_rollout(self, model, *, name: str = "best", seed: int = 0,
                     max_steps: int | None = None, action_mode: str = "centered",
                     dt: float = SIM_DT) -> float:
-        """Plays ``model``'s deterministic policy (its actor's mean, as PPO's evaluations do)
-        for one episode of its task from ``seed`` and logs every step: each simulator object
-        voxel by voxel, the GAT's attention when the policy is a GAT, reward and return, at
-        step t (sequence "step") and t * dt seconds ("sim_time"); step 0 is the reset state.
-        Returns the episode's return."""
+        """Play ``model``'s deterministic policy for one episode and log every step.
+
+        The deterministic policy is its actor's mean, as PPO's evaluations play it; the episode
+        is one of its task, from ``seed``. Each step logs each simulator object voxel by voxel,
+        the GAT's attention when the policy is a GAT, reward and return, at step t (sequence
+        "step") and t * dt seconds ("sim_time"); step 0 is the reset state. Returns the
+        episode's return.
+        """
         if self.rec is None:
             return float("nan")
         if self._track is None:
@@ -335,8 +355,11 @@ class RunViz:
         return _play(self.rec, model, f"rollout/{name}", seed, max_steps, action_mode, dt)
 
     def log_best_rollout(self, max_steps: int | None = None) -> float | None:
-        """``log_rollout`` of the folder's best robot (best.json, best.safetensors) from the
-        seed of its training evaluations; None when the run has no best robot yet."""
+        """Run ``log_rollout`` on the folder's best robot (best.json, best.safetensors).
+
+        The episode is from the seed of its training evaluations; None when the run has no best
+        robot yet.
+        """
         if self.rec is None or not (self.out / "best.json").exists():
             return None
         from . import weights
@@ -351,7 +374,7 @@ class RunViz:
                                                                        "centered"))
 
     def close(self) -> None:
-        """Writes out everything logged and closes the file and viewer connection."""
+        """Write out everything logged and close the file and viewer connection."""
         if self.rec is None:
             return
         rec, self.rec = self.rec, None
@@ -422,8 +445,11 @@ def _play(rec, model, root: str, seed: int, max_steps, action_mode: str, dt: flo
 # --- MCAP recordings of the simulator bridge -----------------------------------------------
 
 def _marker_mesh(marker) -> tuple[rr.Mesh3D | None, bytes]:
-    """A TRIANGLE_LIST marker as a Mesh3D with its per-vertex (or single) colour, and a key
-    of its geometry and colours (equal keys: the same drawing)."""
+    """Return a TRIANGLE_LIST marker as a Mesh3D, and a key of its geometry and colours.
+
+    The Mesh3D has the marker's per-vertex (or single) colour; equal keys mean the same
+    drawing.
+    """
     pts = np.array([(p.x, p.y, p.z) for p in marker.points], dtype=np.float32).reshape(-1, 3)
     n = len(pts) - len(pts) % 3
     if n == 0:
@@ -441,7 +467,7 @@ def _marker_mesh(marker) -> tuple[rr.Mesh3D | None, bytes]:
 
 
 def show_recording(path, spawn: bool = False, save: str | None = None) -> Path | None:
-    """Logs an MCAP rollout recorded from the simulator bridge's topics to Rerun.
+    """Log an MCAP rollout recorded from the simulator bridge's topics to Rerun.
 
     Topics by their last part (any namespace; recording.read_recording decodes them):
     markers (MarkerArray, a TRIANGLE_LIST per object) -> rollout/<name>/<object> Mesh3D;

@@ -46,7 +46,7 @@ def data_sha256(blob: bytes) -> str:
 
 
 def read_metadata(data: bytes, what: str = "weight blob") -> dict[str, str]:
-    """The safetensors header's metadata, without loading the tensors."""
+    """Return the safetensors header's metadata, without loading the tensors."""
     if len(data) < 8:
         raise WeightsError(f"{what} too short for a safetensors header")
     n = int.from_bytes(data[:8], "little")

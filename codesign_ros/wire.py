@@ -1,6 +1,8 @@
-"""What crosses the wire, without ROS: JSON payloads checked against msg_schemas/, safetensors
-weight blobs with a sha256 of their tensor data in the header metadata, and tensor messages
-(safetensors whose header carries a JSON document checked against a schema).
+"""What crosses the wire, without ROS: JSON payloads, weight blobs and tensor messages.
+
+JSON payloads are checked against msg_schemas/; safetensors weight blobs carry a sha256 of their
+tensor data in the header metadata; tensor messages are safetensors whose header carries a JSON
+document checked against a schema.
 
 Every decoder raises WireError with a specific message; the nodes log it and drop the message.
 """
@@ -82,7 +84,10 @@ def check_blob(blob: bytes, max_bytes: int = DEFAULT_MAX_BLOB,
 
 
 def encode_tensors(schema: str, header: dict, tensors: dict[str, np.ndarray]) -> bytes:
-    """A tensor message: safetensors bytes whose metadata 'json' is ``header`` (validated)."""
+    """Encode a tensor message of ``header`` and ``tensors``.
+
+    The message is safetensors bytes whose metadata 'json' is ``header`` (validated).
+    """
     return st_save({k: np.ascontiguousarray(v) for k, v in tensors.items()},
                    metadata={"json": encode_json(schema, header)})
 

@@ -28,8 +28,11 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _wait_while_held(hold: Path) -> None:
-    """Between runs, wait while the file HOLD exists (a benchmark or a test run wants the
-    cores); a run is never paused in the middle, so its wall time stays a measurement."""
+    """Wait, between runs, while the file HOLD exists.
+
+    HOLD means a benchmark or a test run wants the cores; a run is never paused in the middle,
+    so its wall time stays a measurement.
+    """
     if hold.exists():
         print(f"[codesign] {hold} exists: waiting until it is removed", flush=True)
     while hold.exists():

@@ -1,4 +1,4 @@
-"""The transfer experiment: does an inherited policy give a mutated child a head start?
+"""The transfer experiment: whether an inherited policy gives a mutated child a head start.
 
     python bench/learning_compare.py          # trains the parents (60 PPO updates each)
     python experiments/transfer.py [--tasks Walker-v0,Carrier-v1] [--children 3] [--jobs 2]
@@ -57,7 +57,7 @@ def _seed(*parts) -> int:
 
 
 def children_of(parent: dict, n: int) -> list[np.ndarray]:
-    """The mutated children of a parent body: a function of its body and seed alone."""
+    """Return the mutated children of a parent body: a function of its body and seed alone."""
     from codesign_ros.morphology import mutate
     body = np.array(parent["body_rows"])
     return [mutate(body, np.random.default_rng(_seed("child", parent["body"], parent["seed"], c)))
@@ -100,8 +100,8 @@ def summarize(results: list[dict], tasks, variants) -> tuple[dict, str]:
         "(over parents) | children > 0 | inherited | fresh | parent fitness |",
         "|---|---|---|---|---|---|---|---|---|---|"]
     for task in tasks:
-        for variant in variants:
-            rs = [r for r in results if r["task"] == task and r["variant"] == variant]
+        for name in variants:
+            rs = [r for r in results if r["task"] == task and r["variant"] == name]
             if not rs:
                 continue
             kids = [k for r in rs for k in r["children"]]
@@ -114,8 +114,8 @@ def summarize(results: list[dict], tasks, variants) -> tuple[dict, str]:
                    "inherited": float(np.mean([k["inherited"] for k in kids])),
                    "fresh": float(np.mean([k["fresh"] for k in kids])),
                    "parent_fitness": float(np.mean([r["parent_fitness"] for r in rs]))}
-            summary.setdefault(task, {})[variant] = row
-            lines.append(f"| {task} | {variant} | {len(rs)} | {len(kids)} | {mean:+.3f} | "
+            summary.setdefault(task, {})[name] = row
+            lines.append(f"| {task} | {name} | {len(rs)} | {len(kids)} | {mean:+.3f} | "
                          f"[{lo:+.3f}, {hi:+.3f}] | {pos:.0%} | {row['inherited']:.3f} | "
                          f"{row['fresh']:.3f} | {row['parent_fitness']:.3f} |")
     return summary, "\n".join(lines) + "\n"

@@ -1,18 +1,33 @@
+import hashlib
+import itertools
 import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
-# DDS discovery stays on this machine, on a domain of the test run's own (README, the system of nodes).
+import numpy as np
+import pytest
+
+# DDS discovery stays on this machine, on ROS domains of the test run's own (README, the system
+# of nodes). Under pytest-xdist every worker gets its own band of domains, so tests that run at
+# the same time on different cores never see each other's nodes; the band's place is drawn from
+# the run's id, so two test runs at once are unlikely to meet either.
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID") or str(os.getpid())
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])
+_BAND = 90 // max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+_OFFSET = int(hashlib.sha256(_RUN.encode()).hexdigest(), 16) % 90
+_domains = itertools.count()
+
+
+def _next_domain() -> int:
+    """A ROS domain in 10..99 that no other worker of this test run uses."""
+    return 10 + (_OFFSET + _WORKER * _BAND + next(_domains) % _BAND) % 90
+
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
-
-import itertools  # noqa: E402
-import signal  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+os.environ["ROS_DOMAIN_ID"] = str(_next_domain())
 
 PAPER_TASKS = ("Pusher-v1", "Thrower-v0", "Carrier-v1", "Catcher-v0")
 
@@ -23,7 +38,15 @@ def rng():
 
 
 BIN = Path(sys.executable).parent
-_domains = itertools.count()
+# Tests that start node or other long-lived processes, or build the package: `make test-fast`
+# leaves them out (with the learning tests, marked slow).
+_PROCESS_FIXTURES = {"system", "ros_here", "install"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if _PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.processes)
 
 
 class System:
@@ -32,13 +55,15 @@ class System:
     def __init__(self, tmp: Path):
         self.tmp = tmp
         self.env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                        ROS_DOMAIN_ID=str(10 + (os.getpid() * 7 + next(_domains)) % 90))
+                        ROS_DOMAIN_ID=str(_next_domain()))
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str, exe: str, *params: str) -> subprocess.Popen:
+    def start(self, name: str, exe: str, *params: str, remaps=()) -> subprocess.Popen:
         args = [str(BIN / exe), "--ros-args"]
         for p in params:
             args += ["-p", p]
+        for r in remaps:
+            args += ["-r", r]
         log = open(self.tmp / f"{name}.log", "w")
         proc = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT)
         self.procs[name] = proc

@@ -8,7 +8,8 @@ from codesign_ros.config import ConfigError, load_config
 
 def test_defaults_are_the_papers_settings():
     cfg = load_config()
-    assert (cfg.population_size, cfg.robots, cfg.survival_start, cfg.survival_end) == (25, 500, 0.6, 0.1)
+    assert (cfg.population_size, cfg.robots, cfg.survival_start,
+            cfg.survival_end) == (25, 500, 0.6, 0.1)
     p = cfg.ppo
     assert (p.learning_rate, p.adam_eps, p.gamma, p.gae_lambda, p.clip_coef, p.ent_coef) == \
         (2.5e-4, 1e-5, 0.99, 0.95, 0.1, 0.01)

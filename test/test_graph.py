@@ -1,11 +1,10 @@
 import numpy as np
 import pytest
+from conftest import PAPER_TASKS
 
 from codesign_ros.envs import RobotEnv
 from codesign_ros.graph import build_graph, node_correspondence
 from codesign_ros.morphology import mutate, random_body
-
-from conftest import PAPER_TASKS
 
 
 @pytest.mark.parametrize("task", PAPER_TASKS)

@@ -1,14 +1,13 @@
 import numpy as np
 import pytest
 import torch
+from conftest import PAPER_TASKS
 
 from codesign_ros.envs import RobotEnv, describe
 from codesign_ros.graph import actuator_correspondence, build_graph
 from codesign_ros.inheritance import map_weights
 from codesign_ros.morphology import mutate, random_body
 from codesign_ros.policies import PolicyConfig, make_actor_critic
-
-from conftest import PAPER_TASKS
 
 
 def _perturb(model, seed):

@@ -1,8 +1,16 @@
 import numpy as np
 import pytest
 
-from codesign_ros.morphology import (MATERIAL_PROBS, InvalidBodyError, body_from_hash, body_hash,
-                                     check_body, is_valid, mutate, random_body)
+from codesign_ros.morphology import (
+    MATERIAL_PROBS,
+    InvalidBodyError,
+    body_from_hash,
+    body_hash,
+    check_body,
+    is_valid,
+    mutate,
+    random_body,
+)
 
 
 def test_random_bodies_are_valid_and_have_the_requested_shape(rng):

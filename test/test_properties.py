@@ -6,8 +6,14 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from codesign_ros.graph import build_graph, node_correspondence
-from codesign_ros.morphology import (InvalidBodyError, body_from_hash, body_hash, check_body,
-                                     is_valid, mutate)
+from codesign_ros.morphology import (
+    InvalidBodyError,
+    body_from_hash,
+    body_hash,
+    check_body,
+    is_valid,
+    mutate,
+)
 
 shapes = st.tuples(st.integers(1, 6), st.integers(1, 6))
 bodies = shapes.flatmap(lambda s: arrays(np.int64, s, elements=st.integers(0, 4)))

@@ -10,16 +10,14 @@
 import numpy as np
 import pytest
 import torch
+from conftest import PAPER_TASKS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from codesign_ros.envs import (ACTION_HIGH, ACTION_LOW, MATERIAL_CHANNELS, RobotEnv,
-                               action_to_sim)
+from codesign_ros.envs import ACTION_HIGH, ACTION_LOW, MATERIAL_CHANNELS, RobotEnv, action_to_sim
 from codesign_ros.policies import RunningNorm
 from codesign_ros.ppo import gae
-
-from conftest import PAPER_TASKS
 
 VOXEL = 0.1  # EvoGym's BenchmarkBase world units per voxel
 # The brief's body: all h-act with a 3-voxel hole (every node's material mix is [0, 0, 1, 0]),
@@ -191,9 +189,9 @@ def _gae_reference(rewards, values, dones, next_value, next_done, gamma, lam):
     for j in range(b):
         for t in range(n):
             total = 0.0
-            for l in range(n - t):
-                total += (gamma * lam) ** l * delta[t + l, j]
-                if d_ext[t + l + 1, j]:  # step t+l was the episode's last
+            for k in range(n - t):
+                total += (gamma * lam) ** k * delta[t + k, j]
+                if d_ext[t + k + 1, j]:  # step t+k was the episode's last
                     break
             adv[t, j] = total
     return adv

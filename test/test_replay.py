@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import rclpy
 import torch
+from conftest import System
 from mcap.reader import make_reader
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
@@ -26,8 +27,6 @@ from codesign_ros.nodes.views import from_matrix
 from codesign_ros.policies import make_actor_critic
 from codesign_ros.recording import RolloutRecorder, read_recording, recording_metadata
 from codesign_ros.simulation import EnvSpec, LocalEnvs
-
-from conftest import System
 
 NS = "/codesign/sim/rec1"
 TYPES = {"markers": MarkerArray, "points": Float32MultiArray, "node_features": Float32MultiArray,
