@@ -19,7 +19,7 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from codesign_ros.recording import CompressionType, RolloutRecorder
+from codesign_ros.nodes.recording import CompressionType, RolloutRecorder
 
 STEPS = 300
 DT = 0.0066  # EvoGym's default control step, s

@@ -51,10 +51,6 @@ class Mapping:
     nodes: np.ndarray      # [N_child]
     actuators: np.ndarray  # [A_child]
 
-    @property
-    def matched_actuators(self) -> int:
-        return int((self.actuators >= 0).sum())
-
 
 def _copy_rows(dst: torch.Tensor, src: torch.Tensor, match: np.ndarray) -> None:
     keep = np.flatnonzero(match >= 0)

@@ -19,6 +19,12 @@ EMPTY, RIGID, SOFT, H_ACT, V_ACT = 0, 1, 2, 3, 4
 MATERIALS = (EMPTY, RIGID, SOFT, H_ACT, V_ACT)
 MATERIAL_NAMES = ("empty", "rigid", "soft", "h_act", "v_act")
 ACTUATORS = (H_ACT, V_ACT)
+FIXED = 5  # EvoGym's material of fixed objects (the ground, platforms); never in a body
+# RGBA of each material, as RViz (nodes/views.py) and Rerun (viz.py) draw it
+MATERIAL_RGBA = {
+    EMPTY: (0.0, 0.0, 0.0, 0.0), RIGID: (0.15, 0.15, 0.15, 1.0), SOFT: (0.75, 0.75, 0.75, 1.0),
+    H_ACT: (0.99, 0.55, 0.20, 1.0), V_ACT: (0.30, 0.60, 0.90, 1.0), FIXED: (0.45, 0.38, 0.30, 1.0),
+}
 # EvoGym's draw distribution: uniform over 5 types, then the empty weight set to 0.6.
 MATERIAL_PROBS = np.array([0.6, 0.2, 0.2, 0.2, 0.2]) / 1.4
 

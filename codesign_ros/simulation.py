@@ -90,7 +90,6 @@ class LocalEnvs:
                      for _ in range(spec.num_envs)]
         self.episodes = [0] * spec.num_envs
         self.flats: list[np.ndarray | None] = [None] * spec.num_envs  # last raw observations
-        self.sim_steps = 0
 
     @property
     def num_envs(self) -> int:
@@ -129,7 +128,6 @@ class LocalEnvs:
                 flat = env.reset(derive_seed(self.spec.reset_seed, 4, k, self.episodes[k]))
             self.flats[k] = flat
             obs.append(self._observe(env, flat))
-        self.sim_steps += b
         obs = np.stack(obs)
         final = np.stack(final) if final else np.zeros((0,) + obs.shape[1:], dtype=obs.dtype)
         return Step(obs, rewards, terminated, truncated, final)

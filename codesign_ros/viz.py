@@ -48,18 +48,17 @@ import rerun.blueprint as rrb
 import torch
 
 from .envs import SIM_DT
-from .morphology import EMPTY, body_from_hash
+from .morphology import EMPTY, FIXED, MATERIAL_RGBA, body_from_hash
 from .plots import METHOD_COLORS, METHOD_LABELS
 
 MODES = ("off", "save", "spawn", "connect")
 URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 APPLICATION_ID = "codesign_ros"
 RRD_NAME = "run.rrd"
-FIXED = 5                      # EvoGym's material of fixed objects (the ground), as views.py
 _SPAWN_PORT = 9876
 _VIRIDIS = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98),
                      (253, 231, 37)], dtype=np.float64)
-_Z_LINES = 0.004               # graph lines just in front of the voxels (z towards the eye)
+Z_LINES = 0.004               # graph lines just in front of the voxels (z towards the eye)
 
 
 # --- analytics and modes -------------------------------------------------------------------
@@ -101,7 +100,7 @@ def parse_mode(value: str) -> tuple[str, str | None]:
     return value, None
 
 
-def _open_stream(recording_id: str, mode: str, rrd: Path | None, url: str | None):
+def open_stream(recording_id: str, mode: str, rrd: Path | None, url: str | None):
     """Open a RecordingStream writing to ``rrd`` and, for spawn/connect, streaming to a viewer."""
     if mode not in MODES or mode == "off":
         raise ValueError(f"mode must be one of {', '.join(MODES[1:])}, got {mode!r}")
@@ -126,8 +125,7 @@ def _open_stream(recording_id: str, mode: str, rrd: Path | None, url: str | None
 
 @lru_cache(maxsize=1)
 def _material_rgba() -> np.ndarray:
-    """[6, 4] uint8 colours of EvoGym's materials (nodes/views.py; imported late: it is ROS)."""
-    from .nodes.views import MATERIAL_RGBA
+    """Return [6, 4] uint8 colours of EvoGym's materials (morphology.MATERIAL_RGBA)."""
     out = np.zeros((max(MATERIAL_RGBA) + 1, 4), dtype=np.uint8)
     for m, rgba in MATERIAL_RGBA.items():
         out[m] = np.round(np.asarray(rgba) * 255)
@@ -196,12 +194,12 @@ def attention_lines(positions: np.ndarray, edge_index: np.ndarray, alpha: np.nda
     p_i, p_j = positions[dst], positions[src]
     start, end = p_i, p_i + 0.45 * (p_j - p_i)
     strips = np.zeros((len(src), 2, 3), dtype=np.float32)
-    strips[:, 0, :2], strips[:, 1, :2], strips[:, :, 2] = start, end, _Z_LINES
+    strips[:, 0, :2], strips[:, 1, :2], strips[:, :, 2] = start, end, Z_LINES
     return rr.LineStrips3D(strips, colors=_viridis(rel / 2.0),
                            radii=voxel * (0.02 + 0.06 * np.clip(rel, 0.0, 2.0)))
 
 
-def _blueprint(population_eye: tuple[float, float, float] | None,
+def blueprint(population_eye: tuple[float, float, float] | None,
                track: str | None) -> rrb.Blueprint:
     down = dict(kind=rrb.components.Eye3DKind.Orbital, eye_up=[0.0, 1.0, 0.0])
     pop_eye = None
@@ -250,7 +248,7 @@ class RunViz:
         if mode != "off":
             named = Path(rrd) if rrd else self.out  # a run's recording, or a file of its own
             rid = str(uuid.uuid5(uuid.NAMESPACE_URL, named.resolve().as_uri()))
-            self.rec = _open_stream(rid, mode, self.path, url)
+            self.rec = open_stream(rid, mode, self.path, url)
             self.rec.send_recording_name(self.out.name)
 
     def __enter__(self) -> RunViz:
@@ -260,7 +258,7 @@ class RunViz:
         self.close()
 
     def _send_blueprint(self) -> None:
-        self.rec.send_blueprint(_blueprint(self._pop_eye, self._track), make_active=True,
+        self.rec.send_blueprint(blueprint(self._pop_eye, self._track), make_active=True,
                                 make_default=True)
 
     def log_generation(self, report: dict, task: str, method: str) -> None:
@@ -440,101 +438,3 @@ def _play(rec, model, root: str, seed: int, max_steps, action_mode: str, dt: flo
         envs.close()
     rec.flush(timeout_sec=0.0)
     return total
-
-
-# --- MCAP recordings of the simulator bridge -----------------------------------------------
-
-def _marker_mesh(marker) -> tuple[rr.Mesh3D | None, bytes]:
-    """Return a TRIANGLE_LIST marker as a Mesh3D, and a key of its geometry and colours.
-
-    The Mesh3D has the marker's per-vertex (or single) colour; equal keys mean the same
-    drawing.
-    """
-    pts = np.array([(p.x, p.y, p.z) for p in marker.points], dtype=np.float32).reshape(-1, 3)
-    n = len(pts) - len(pts) % 3
-    if n == 0:
-        return None, b""
-    if len(marker.colors) >= n:
-        rgba = np.array([(c.r, c.g, c.b, c.a) for c in marker.colors[:n]])
-    else:
-        c = marker.color
-        rgba = np.tile([c.r, c.g, c.b, c.a], (n, 1))
-    colors = np.round(np.clip(rgba, 0, 1) * 255).astype(np.uint8)
-    mesh = rr.Mesh3D(vertex_positions=pts[:n],
-                     triangle_indices=np.arange(n, dtype=np.uint32).reshape(-1, 3),
-                     vertex_colors=colors)
-    return mesh, pts[:n].tobytes() + colors.tobytes()
-
-
-def show_recording(path, spawn: bool = False, save: str | None = None) -> Path | None:
-    """Log an MCAP rollout recorded from the simulator bridge's topics to Rerun.
-
-    Topics by their last part (any namespace; recording.read_recording decodes them):
-    markers (MarkerArray, a TRIANGLE_LIST per object) -> rollout/<name>/<object> Mesh3D;
-    points [node, (x, y)] and edges [edge, (src, dst, dx, dy)] -> rollout/<name>/graph;
-    step (sim_step JSON) -> reward and episode return; actions [actuator] -> actions.
-    <name> is robot_<robot_id> of the file's metadata (else the file's stem). Timelines:
-    "sim_time" = the message's log time (simulated time), "step" = the step JSON's t.
-
-    Writes ``save`` (an .rrd), streams to a spawned viewer with ``spawn``; with neither it
-    writes <path without .mcap>.rrd. Returns the .rrd written, or None.
-    """
-    from .nodes.views import from_matrix
-    from .recording import read_recording, recording_metadata
-    path = Path(path)
-    messages = read_recording(path)
-    meta = recording_metadata(path)
-    if save is None and not spawn:
-        save = path.with_suffix(".rrd")
-    rrd = None if save is None else Path(save)
-    rid = str(uuid.uuid5(uuid.NAMESPACE_URL, path.resolve().as_uri()))
-    rec = _open_stream(rid, "spawn" if spawn else "save", rrd, None)
-    name = f"robot_{meta['robot_id']}" if meta.get("robot_id") else path.stem
-    root = f"rollout/{name}"
-    try:
-        rec.send_recording_name(path.name)
-        rec.send_property("codesign_ros", rr.AnyValues(**meta))
-        rec.send_blueprint(_blueprint(None, f"{root}/robot"), make_active=True,
-                           make_default=True)
-        steps: dict[int, int] = {}
-        for m in messages:
-            if m.topic.rsplit("/", 1)[-1] == "step":
-                steps[m.log_time_ns] = int(json.loads(m.message.data).get("t", 0))
-        points: np.ndarray | None = None
-        drawn: dict[str, bytes] = {}           # the bridge re-sends the fixed ground each step
-        for m in messages:
-            leaf = m.topic.rsplit("/", 1)[-1]
-            rec.reset_time()
-            rec.set_time("sim_time", duration=np.timedelta64(m.log_time_ns, "ns"))
-            if m.log_time_ns in steps:
-                rec.set_time("step", sequence=steps[m.log_time_ns])
-            if leaf == "markers":
-                for marker in m.message.markers:
-                    entity = f"{root}/{marker.ns or marker.id}"
-                    mesh, key = _marker_mesh(marker)
-                    if mesh is not None and drawn.get(entity) != key:
-                        rec.log(entity, mesh)
-                        drawn[entity] = key
-            elif leaf == "points":
-                points = from_matrix(m.message)
-                rec.log(f"{root}/points", rr.Points3D(
-                    np.c_[points, np.full(len(points), _Z_LINES)], radii=0.004,
-                    colors=(40, 40, 40)))
-            elif leaf == "edges" and points is not None:
-                edges = from_matrix(m.message)
-                src, dst = edges[:, 0].astype(int), edges[:, 1].astype(int)
-                ok = (src < len(points)) & (dst < len(points))
-                strips = np.full((int(ok.sum()), 2, 3), _Z_LINES, dtype=np.float32)
-                strips[:, 0, :2], strips[:, 1, :2] = points[src[ok]], points[dst[ok]]
-                rec.log(f"{root}/graph", rr.LineStrips3D(strips, radii=0.002,
-                                                         colors=(60, 60, 60)))
-            elif leaf == "step":
-                data = json.loads(m.message.data)
-                rec.log(f"{root}/reward", rr.Scalars(float(data.get("reward", 0.0))))
-                rec.log(f"{root}/return", rr.Scalars(float(data.get("episode_return", 0.0))))
-            elif leaf == "actions":
-                rec.log(f"{root}/actions", rr.Scalars(from_matrix(m.message).ravel()))
-        rec.flush(timeout_sec=60.0)
-    finally:
-        rec.disconnect()
-    return rrd

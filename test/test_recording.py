@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension, String, UInt8MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from codesign_ros.recording import (
+from codesign_ros.nodes.recording import (
     VERSION_KEYS,
     RecordingError,
     RolloutRecorder,
@@ -197,7 +197,7 @@ def test_recording_killed_mid_rollout_is_readable_up_to_its_last_chunk(tmp_path)
     script = textwrap.dedent(f"""
         import os
         from std_msgs.msg import Float32MultiArray
-        from codesign_ros.recording import RolloutRecorder
+        from codesign_ros.nodes.recording import RolloutRecorder
         rec = RolloutRecorder({str(path)!r}, {{"task": "Walker-v0"}})
         for t in range(300):
             rec.write("/features", Float32MultiArray(data=[float(t)] * 2000), t * 0.01)

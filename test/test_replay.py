@@ -22,10 +22,10 @@ from codesign_ros import weights
 from codesign_ros.graph import build_graph
 from codesign_ros.morphology import body_hash, random_body
 from codesign_ros.nodes import replay
+from codesign_ros.nodes.recording import RolloutRecorder, read_recording, recording_metadata
 from codesign_ros.nodes.simulator_bridge import SIM_DT
 from codesign_ros.nodes.views import from_matrix
 from codesign_ros.policies import make_actor_critic
-from codesign_ros.recording import RolloutRecorder, read_recording, recording_metadata
 from codesign_ros.simulation import EnvSpec, LocalEnvs
 
 NS = "/codesign/sim/rec1"
@@ -257,17 +257,17 @@ def test_corrupt_truncated_and_missing_recordings_exit_2_naming_the_file(recorde
 
 
 def test_rerun_without_the_viewer_module_exits_2(irregular, monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "codesign_ros.viz", None)  # import fails
+    monkeypatch.setitem(sys.modules, "codesign_ros.nodes.recording_view", None)  # import fails
     assert replay.run(["replay", str(irregular[0]), "--rerun"]) == 2
     err = capsys.readouterr().err
-    assert "codesign_ros.viz.show_recording" in err and "without --rerun" in err
+    assert "codesign_ros.nodes.recording_view" in err and "without --rerun" in err
 
 
 def test_rerun_hands_the_file_to_show_recording(irregular, monkeypatch):
     import types
     calls = []
-    viz = types.ModuleType("codesign_ros.viz")
-    viz.show_recording = lambda path, spawn, save: calls.append((path, spawn, save))
-    monkeypatch.setitem(sys.modules, "codesign_ros.viz", viz)
+    view = types.ModuleType("codesign_ros.nodes.recording_view")
+    view.show_recording = lambda path, spawn, save: calls.append((path, spawn, save))
+    monkeypatch.setitem(sys.modules, "codesign_ros.nodes.recording_view", view)
     assert replay.run(["replay", str(irregular[0]), "--rerun", "--save", "x.rrd"]) == 0
     assert calls == [(str(irregular[0]), False, "x.rrd")]

@@ -19,9 +19,10 @@ from codesign_ros.config import load_config
 from codesign_ros.envs import EDGE_SCALE, RobotEnv
 from codesign_ros.evolution import run_codesign
 from codesign_ros.morphology import body_from_hash
+from codesign_ros.nodes import recording_view
+from codesign_ros.nodes.recording import RolloutRecorder
 from codesign_ros.nodes.views import SceneMarkers, matrix
 from codesign_ros.policies import make_actor_critic
-from codesign_ros.recording import RolloutRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "config" / "smoke.yaml"
@@ -239,7 +240,7 @@ def test_our_mcap_files_pass_rerun_mcap_check(bridge_mcap):
 
 
 def test_a_bridge_recording_becomes_a_verified_rrd_voxel_by_voxel(bridge_mcap, tmp_path):
-    out = viz.show_recording(bridge_mcap, save=str(tmp_path / "rollout.rrd"))
+    out = recording_view.show_recording(bridge_mcap, save=str(tmp_path / "rollout.rrd"))
     assert out == tmp_path / "rollout.rrd"
     _verify(out)
     entities = _entities(out)
@@ -251,14 +252,14 @@ def test_a_bridge_recording_becomes_a_verified_rrd_voxel_by_voxel(bridge_mcap, t
         assert entities[f"{root}/{leaf}"]["rows"] == STEPS
     assert "/__properties/codesign_ros" in entities  # the recording's metadata
     # without save or spawn the .rrd goes next to the recording
-    assert viz.show_recording(bridge_mcap) == bridge_mcap.with_suffix(".rrd")
+    assert recording_view.show_recording(bridge_mcap) == bridge_mcap.with_suffix(".rrd")
 
 
 def test_marker_colours_are_the_material_colours(bridge_mcap):
-    from codesign_ros.recording import read_recording
+    from codesign_ros.nodes.recording import read_recording
     first = next(m for m in read_recording(bridge_mcap) if m.topic.endswith("markers"))
     robot = next(m for m in first.message.markers if m.ns == "robot")
-    mesh, _ = viz._marker_mesh(robot)
+    mesh, _ = recording_view.marker_mesh(robot)
     colors = np.array(mesh.vertex_colors.as_arrow_array().to_pylist(), dtype=np.uint32)
     rgba = viz.material_colors(np.repeat([3, 3, 3, 2, 2, 2, 1, 1, 1], 6)).astype(np.uint32)
     packed = (rgba[:, 0] << 24) | (rgba[:, 1] << 16) | (rgba[:, 2] << 8) | rgba[:, 3]  # 0xRRGGBBAA

@@ -15,8 +15,8 @@ untouched), on reliable, volatile topics (depth 50). Discovery follows the envir
 
 A missing, corrupt or truncated file ends with exit status 2 and a message naming the file; of
 a truncated one (its writer died) it says how much is readable, which ``--allow-truncated``
-plays. ``--rerun`` hands the file to ``codesign_ros.viz.show_recording`` instead of publishing:
-it spawns a Rerun viewer, or with ``--save`` writes a .rrd file.
+plays. ``--rerun`` hands the file to ``recording_view.show_recording`` instead of publishing: it
+spawns a Rerun viewer, or with ``--save`` writes a .rrd file.
 """
 from __future__ import annotations
 
@@ -28,8 +28,8 @@ from pathlib import Path
 
 from rclpy.node import Node
 
-from ..recording import RecordedMessage, RecordingError, read_recording, recording_metadata
 from .common import RELIABLE, run_node
+from .recording import RecordedMessage, RecordingError, read_recording, recording_metadata
 
 PROG = "replay"
 WAIT_POLL_S = 0.05
@@ -189,9 +189,9 @@ class Replay(Node):
 
 def _show_in_rerun(path: Path, opts) -> int:
     try:
-        from ..viz import show_recording
+        from .recording_view import show_recording
     except ImportError as exc:
-        raise ReplayError(f"--rerun needs codesign_ros.viz.show_recording, which cannot be "
+        raise ReplayError(f"--rerun needs codesign_ros.nodes.recording_view, which cannot be "
                           f"imported here ({exc}); replay {path} without --rerun to "
                           f"republish it on ROS topics") from exc
     try:

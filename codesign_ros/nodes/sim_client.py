@@ -126,7 +126,6 @@ class RemoteEnvs:
         self.session = uuid.uuid4().hex
         self.seq = 0
         self.num_envs = spec.num_envs
-        self.sim_steps = 0
         reply, _ = self._call("open", {"spec": asdict(spec), "robot_id": robot_id}, {})
         self.num_actuators = reply["num_actuators"]
 
@@ -142,7 +141,6 @@ class RemoteEnvs:
 
     def step(self, actions: np.ndarray) -> Step:
         _, out = self._call("step", {}, {"actions": np.asarray(actions, dtype=np.float32)})
-        self.sim_steps += self.num_envs
         try:
             return Step(out["obs"], out["rewards"], out["terminated"].astype(bool),
                         out["truncated"].astype(bool), out["final_obs"])
@@ -161,7 +159,6 @@ class RemoteEnvs:
             "gen_state": gen.get_state().numpy(), "obs": np.asarray(obs, dtype=np.float32)})
         try:
             gen.set_state(torch.from_numpy(out["gen_state"].copy()))
-            self.sim_steps += steps * self.num_envs
             return Rollout(out["obs"], torch.from_numpy(out["actions"]),
                            torch.from_numpy(out["logp"]), out["rewards"],
                            out["terminated"].astype(bool), out["truncated"].astype(bool),
@@ -174,7 +171,6 @@ class RemoteEnvs:
                               {"model": np.frombuffer(weights.to_bytes(model), dtype=np.uint8)})
         if "return" not in reply or "steps" not in reply:
             raise BridgeError(f"bridge {self.bridge!r} sent an evaluate reply without a return")
-        self.sim_steps += reply["steps"]
         return float(reply["return"]), int(reply["steps"])
 
     def close(self) -> None:

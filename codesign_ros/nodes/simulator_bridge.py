@@ -48,7 +48,6 @@ from visualization_msgs.msg import MarkerArray
 from .. import weights
 from ..envs import EDGE_SCALE, SIM_DT, action_to_sim
 from ..morphology import body_from_hash
-from ..recording import RecordingError, RolloutRecorder
 from ..simulation import EnvSpec, LocalEnvs
 from ..wire import (
     DEFAULT_MAX_BLOB,
@@ -68,6 +67,7 @@ from .common import (
     node_main,
     sim_topic,
 )
+from .recording import RecordingError, RolloutRecorder
 from .views import SceneMarkers, matrix
 
 PARAMETERS = {

@@ -12,12 +12,8 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
-# EvoGym's materials: empty, rigid, soft, horizontal actuator, vertical actuator, fixed
-MATERIAL_RGBA = {
-    0: (0.0, 0.0, 0.0, 0.0), 1: (0.15, 0.15, 0.15, 1.0), 2: (0.75, 0.75, 0.75, 1.0),
-    3: (0.99, 0.55, 0.20, 1.0), 4: (0.30, 0.60, 0.90, 1.0), 5: (0.45, 0.38, 0.30, 1.0),
-}
-FIXED = 5
+from ..morphology import FIXED, MATERIAL_RGBA
+
 FRAME = "world"
 
 

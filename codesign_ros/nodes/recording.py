@@ -32,7 +32,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from rclpy.serialization import deserialize_message, serialize_message
 
-from . import __version__
+from .. import __version__
 
 # ~15 steps of a typical rollout (25 voxel markers + node features + a status string, ~17 KB)
 # per chunk: a few hundred steps give tens of chunks, and a crash loses under a second of sim.
