@@ -12,6 +12,7 @@ import json
 import sys
 
 from .config import ConfigError, load_config
+from .policies import METHODS
 
 
 def _run(args) -> int:
@@ -132,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run (or resume) a single-process co-design")
     run.add_argument("--task", help="EvoGym task id (overrides the config)")
-    run.add_argument("--method", help="gat-local | gat-global | mlp-transfer | mlp")
+    run.add_argument("--method", help=" | ".join(METHODS))
     run.add_argument("--config", help="YAML run configuration (config/*.yaml)")
     run.add_argument("--seed", type=int, help="run seed (overrides the config)")
     run.add_argument("--out", help="output folder; an existing run resumes "

@@ -29,7 +29,7 @@ class RunConfig:
     task: str = "Thrower-v0"
     """EvoGym task id"""
     method: str = "gat-local"
-    """gat-local | gat-global | mlp-transfer | mlp"""
+    """one of policies.METHODS: gat-local | gat-global | mlp-transfer | mlp"""
     seed: int = 0
     """run seed; robot r is trained from (seed, r) alone"""
     body_shape: tuple[int, int] = (5, 5)

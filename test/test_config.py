@@ -62,3 +62,14 @@ def test_an_invalid_body_is_rejected_by_the_env():
     from codesign_ros.morphology import InvalidBodyError
     with pytest.raises(InvalidBodyError, match="no actuator"):
         RobotEnv("Thrower-v0", [[1, 1], [2, 2]])
+
+
+def test_every_list_of_methods_is_the_one_in_policies():
+    from pathlib import Path
+
+    from codesign_ros.policies import METHODS
+    from codesign_ros.schemas import load_schema
+    for schema in ("job", "result_meta"):
+        assert tuple(load_schema(schema)["properties"]["method"]["enum"]) == METHODS
+    launch = (Path(__file__).resolve().parents[1] / "launch" / "codesign.launch.py").read_text()
+    assert '"method": ("gat-local", "' + " | ".join(METHODS) + '")' in launch

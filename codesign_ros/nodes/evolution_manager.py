@@ -19,6 +19,7 @@ from std_srvs.srv import Trigger
 from ..config import ConfigError, load_config
 from ..evolution import CoDesign, JobResult
 from ..leases import LeaseBook
+from ..policies import METHODS
 from ..viz import RunViz, parse_mode
 from ..wire import DEFAULT_MAX_BLOB, WireError, decode_json, encode_json
 from .common import (
@@ -41,7 +42,7 @@ from .common import (
 
 PARAMETERS = {
     "task": ("Thrower-v0", "EvoGym task id"),
-    "method": ("gat-local", "gat-local | gat-global | mlp-transfer | mlp"),
+    "method": ("gat-local", " | ".join(METHODS)),
     "config": ("", "YAML run configuration (config/*.yaml); empty: the defaults"),
     "seed": (0, "run seed"),
     "output_dir": ("runs/ros", "run folder; an existing run there resumes"),
