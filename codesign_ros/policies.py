@@ -31,6 +31,7 @@ observation, running normalisation, two tanh layers of 64 for the actor and for 
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -169,6 +170,9 @@ def _head(in_dim: int, out_dim: int, gain: float) -> nn.Linear:
     return lin
 
 
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
 class ActorCritic(nn.Module):
     """Common interface PPO uses. ``obs_kind`` is 'flat' ([B, D]) or 'graph' ([B, N, F])."""
 
@@ -197,6 +201,20 @@ class ActorCritic(nn.Module):
 
     def update_normalizer(self, obs: Tensor) -> None:
         self.obs_norm.update(obs)
+
+    # the Gaussian policy: N(mean, diag(exp(log_std))^2), log_std free of the state
+    def sample(self, mean: Tensor, gen: torch.Generator) -> Tensor:
+        """Draw actions [B, A] around the action means ``mean`` [B, A] with ``gen``."""
+        return mean + self.log_std.exp() * torch.randn(mean.shape, generator=gen)
+
+    def log_prob(self, mean: Tensor, actions: Tensor) -> Tensor:
+        """Return the log-density [B] of ``actions``, summed over actuators."""
+        z = (actions - mean) / self.log_std.exp()
+        return (-0.5 * z ** 2 - self.log_std - LOG_SQRT_2PI).sum(-1)
+
+    def entropy(self) -> Tensor:
+        """Return the policy's entropy (the same in every state), summed over actuators."""
+        return (self.log_std + 0.5 + LOG_SQRT_2PI).sum()
 
 
 class MLPActorCritic(ActorCritic):

@@ -16,6 +16,7 @@ robot saves, publishes and passes on is the policy that earned its fitness.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -27,11 +28,13 @@ from torch import nn
 
 from .envs import ACTION_MODES
 from .policies import ActorCritic, pinned_threads
-from .simulation import LOG_SQRT_2PI, EnvSpec, LocalEnvs, TrainingCancelled, derive_seed
-from .simulation import log_prob as _log_prob
+from .simulation import EnvSpec, LocalEnvs, TrainingCancelled, derive_seed
 
 __all__ = ["PPOConfig", "TrainResult", "TrainingCancelled", "derive_seed", "evaluation_seed",
            "train_ppo"]
+
+# derive_seed(training seed, tag): the streams a training run draws from
+SEED_ACTIONS, SEED_MINIBATCHES, SEED_EVALUATION = 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -137,15 +140,6 @@ class _RewardScaler:
         return np.clip(rewards / math.sqrt(self.var + 1e-8), -10.0, 10.0)
 
 
-def evaluate(model: ActorCritic, env, seed: int) -> tuple[float, int]:
-    """Return (return, steps) of one full-length episode of the deterministic policy.
-
-    The episode is played in ``env``, a batch of one environment without auto-reset; the return
-    is of the raw task reward.
-    """
-    return env.evaluate(model, seed)
-
-
 def evaluate_policy(model: ActorCritic, seed: int, action_mode: str = "centered",
                     threads: int = 1, episode_steps: int | None = None) -> tuple[float, int]:
     """Return (return, steps) of one episode of ``model``'s deterministic policy.
@@ -160,7 +154,7 @@ def evaluate_policy(model: ActorCritic, seed: int, action_mode: str = "centered"
     model.eval()
     try:
         with pinned_threads(threads):
-            return evaluate(model, env, seed)
+            return env.evaluate(model, seed)
     finally:
         model.train(was_training)
         env.close()
@@ -168,7 +162,7 @@ def evaluate_policy(model: ActorCritic, seed: int, action_mode: str = "centered"
 
 def evaluation_seed(seed: int) -> int:
     """Return the episode seed of a training run's deterministic evaluations."""
-    return derive_seed(seed, 3)
+    return derive_seed(seed, SEED_EVALUATION)
 
 
 def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
@@ -185,102 +179,121 @@ def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
     ``make_envs`` builds the environment batches from their EnvSpec (in this process by
     default; a remote simulator bridge gives the same result).
     """
-    with pinned_threads(cfg.torch_threads):
-        return _train(model, task, cfg, seed, on_eval, episode_steps, should_stop, make_envs)
-
-
-def _train(model, task, cfg, seed, on_eval, episode_steps, should_stop, make_envs):
     start = time.perf_counter()
-    body = model.body.tolist()
-    kind = "graph" if model.obs_kind == "graph" else "flat"
-    envs = make_envs(EnvSpec(task, body, cfg.num_envs, kind, cfg.action_mode, episode_steps,
-                             reset_seed=seed))
-    eval_env = make_envs(EnvSpec(task, body, 1, kind, cfg.action_mode, episode_steps))
-    try:
-        return _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start)
-    finally:
-        envs.close()
-        eval_env.close()
-
-
-def _train_in(model, cfg, seed, on_eval, should_stop, envs, eval_env, start):
-    gen = torch.Generator().manual_seed(derive_seed(seed, 1))
-    np_rng = np.random.default_rng(derive_seed(seed, 2))
-    eval_seed = evaluation_seed(seed)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
-    scaler = _RewardScaler(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
-    obs_now = envs.reset()
-    ep_return = np.zeros(cfg.num_envs)
-    recent: list[float] = []
-    result = TrainResult(fitness=-math.inf, initial_return=math.nan)
-    best_state: dict = {}
-    sim_steps = 0
-
-    def run_eval(update: int):
-        nonlocal sim_steps
-        model.eval()
-        ret, steps = evaluate(model, eval_env, eval_seed)
-        model.train()
-        sim_steps += steps
-        if update == 0:
-            result.initial_return = ret
-        if not best_state or ret > result.fitness or math.isnan(result.fitness):
-            result.fitness, result.best_update = ret, update
-            best_state.update({k: v.detach().clone() for k, v in model.state_dict().items()})
-        entry = {"update": update, "env_steps": update * cfg.batch_size, "eval_return": ret,
-                 "train_return": float(np.mean(recent[-10:])) if recent else None}
-        result.curve.append(entry)
-        if on_eval is not None:
-            on_eval(entry)
-
     n, b = cfg.num_steps, cfg.num_envs
-    rew_buf, done_buf = torch.zeros((n, b)), torch.zeros((n, b))
-    next_done = torch.zeros(b)
-    run_eval(0)
-    for update in range(1, cfg.num_updates + 1):
-        if cfg.anneal_lr:
-            optimizer.param_groups[0]["lr"] = (
-                cfg.learning_rate * (1 - (update - 1) / cfg.num_updates))
-        # The policy and the normaliser are constant during a rollout, so the batch plays it
-        # whole (one message when the simulator is remote); values and truncation bootstraps
-        # are computed for the whole rollout at once.
-        ro = envs.rollout(model, obs_now, gen, n, should_stop)
-        truncations: list[tuple[int, int, np.ndarray]] = []
-        finals = iter(ro.final_obs)
-        for t in range(n):
-            rewards, dones = ro.rewards[t], ro.terminated[t] | ro.truncated[t]
-            done_buf[t] = next_done
-            ep_return += rewards
-            for k in np.flatnonzero(ro.truncated[t]):
-                truncations.append((t, int(k), next(finals)))
-            for k in np.flatnonzero(dones):
-                recent.append(float(ep_return[k]))
-                ep_return[k] = 0.0
-            sim_steps += b
-            if scaler is not None:
-                rewards = scaler(rewards, dones)
-            rew_buf[t] = torch.from_numpy(rewards).float()
-            next_done = torch.from_numpy(dones).float()
-        obs_now = ro.next_obs
-        obs_buf, act_buf, logp_buf = torch.from_numpy(ro.obs), ro.actions, ro.logp
-        next_obs = torch.from_numpy(obs_now)
-        with torch.inference_mode():
-            val_buf = model.critic(obs_buf.reshape((n * b,) + obs_buf.shape[2:])).view(n, b)
-            next_value = model.critic(next_obs)
-            if truncations:
-                v_end = model.critic(torch.from_numpy(np.stack([o for *_, o in truncations])))
-                for (t, k, _), v in zip(truncations, v_end.tolist()):
-                    rew_buf[t, k] += cfg.gamma * v
-        _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf.clone(),
-                rew_buf.clone(), done_buf, val_buf.clone(), next_value.clone(), next_done)
-        model.update_normalizer(obs_buf)  # statistics of this rollout serve the next one
-        if update % cfg.eval_interval == 0 or update == cfg.num_updates:
-            run_eval(update)
-    model.load_state_dict(best_state)
-    result.env_steps = cfg.num_updates * cfg.batch_size
-    result.sim_steps = sim_steps
-    result.wall_time = time.perf_counter() - start
-    return result
+    body, kind = model.body.tolist(), ("graph" if model.obs_kind == "graph" else "flat")
+    with pinned_threads(cfg.torch_threads), contextlib.ExitStack() as closing:
+        envs = make_envs(EnvSpec(task, body, b, kind, cfg.action_mode, episode_steps,
+                                 reset_seed=seed))
+        closing.callback(envs.close)
+        eval_env = make_envs(EnvSpec(task, body, 1, kind, cfg.action_mode, episode_steps))
+        closing.callback(eval_env.close)
+        gen = torch.Generator().manual_seed(derive_seed(seed, SEED_ACTIONS))
+        np_rng = np.random.default_rng(derive_seed(seed, SEED_MINIBATCHES))
+        eval_seed = evaluation_seed(seed)
+        optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        scaler = _RewardScaler(b, cfg.gamma) if cfg.normalize_reward else None
+        result = TrainResult(fitness=-math.inf, initial_return=math.nan)
+        best_state: dict = {}
+        obs_now = envs.reset()
+        ep_return, recent, sim_steps = np.zeros(b), [], 0
+        rew_buf, done_buf, next_done = torch.zeros((n, b)), torch.zeros((n, b)), torch.zeros(b)
+
+        def run_eval(update: int) -> None:
+            """Play the deterministic policy; fitness = the best of these returns."""
+            nonlocal sim_steps
+            model.eval()
+            ret, steps = eval_env.evaluate(model, eval_seed)
+            model.train()
+            sim_steps += steps
+            if update == 0:
+                result.initial_return = ret
+            if not best_state or ret > result.fitness or math.isnan(result.fitness):
+                result.fitness, result.best_update = ret, update
+                best_state.update({k: v.detach().clone() for k, v in model.state_dict().items()})
+            entry = {"update": update, "env_steps": update * cfg.batch_size, "eval_return": ret,
+                     "train_return": float(np.mean(recent[-10:])) if recent else None}
+            result.curve.append(entry)
+            if on_eval is not None:
+                on_eval(entry)
+
+        run_eval(0)
+        for update in range(1, cfg.num_updates + 1):
+            if cfg.anneal_lr:
+                optimizer.param_groups[0]["lr"] = (
+                    cfg.learning_rate * (1 - (update - 1) / cfg.num_updates))
+
+            # 1. rollout: the policy and the normaliser are constant during it, so the batch
+            # plays it whole (one message when the simulator is remote)
+            ro = envs.rollout(model, obs_now, gen, n, should_stop)
+            truncations: list[tuple[int, int, np.ndarray]] = []
+            finals = iter(ro.final_obs)
+            for t in range(n):
+                rewards, dones = ro.rewards[t], ro.terminated[t] | ro.truncated[t]
+                done_buf[t] = next_done
+                ep_return += rewards
+                for k in np.flatnonzero(ro.truncated[t]):
+                    truncations.append((t, int(k), next(finals)))
+                for k in np.flatnonzero(dones):
+                    recent.append(float(ep_return[k]))
+                    ep_return[k] = 0.0
+                sim_steps += b
+                if scaler is not None:
+                    rewards = scaler(rewards, dones)
+                rew_buf[t] = torch.from_numpy(rewards).float()
+                next_done = torch.from_numpy(dones).float()
+            obs_now = ro.next_obs
+            obs_buf, act_buf, logp_buf = torch.from_numpy(ro.obs), ro.actions, ro.logp
+
+            # 2. values, and time-limit truncations bootstrapped from the critic
+            with torch.inference_mode():
+                val_buf = model.critic(obs_buf.reshape((n * b,) + obs_buf.shape[2:])).view(n, b)
+                next_value = model.critic(torch.from_numpy(obs_now))
+                if truncations:
+                    v_end = model.critic(torch.from_numpy(np.stack([o for *_, o in truncations])))
+                    for (t, k, _), v in zip(truncations, v_end.tolist()):
+                        rew_buf[t, k] += cfg.gamma * v
+
+            # 3. advantages and returns
+            adv, returns = gae(rew_buf.clone(), val_buf.clone(), done_buf, next_value.clone(),
+                               next_done, cfg.gamma, cfg.gae_lambda)
+
+            # 4. update_epochs passes over shuffled minibatches of the clipped objective
+            flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+            b_obs, b_act, b_logp = flat(obs_buf), flat(act_buf), flat(logp_buf.clone())
+            b_adv, b_ret, b_val = flat(adv), flat(returns), flat(val_buf.clone())
+            for _ in range(cfg.update_epochs):
+                order = torch.from_numpy(np_rng.permutation(cfg.batch_size))
+                for mb in order.split(cfg.minibatch_size):
+                    mean, value = model(b_obs[mb])
+                    ratio = (model.log_prob(mean, b_act[mb]) - b_logp[mb]).exp()
+                    a = b_adv[mb]
+                    a = (a - a.mean()) / (a.std() + 1e-8)
+                    pg_loss = -torch.min(
+                        ratio * a, ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef) * a).mean()
+                    if cfg.clip_value_loss:
+                        v_clip = b_val[mb] + (value - b_val[mb]).clamp(-cfg.clip_coef,
+                                                                       cfg.clip_coef)
+                        v_loss = 0.5 * torch.max((value - b_ret[mb]) ** 2,
+                                                 (v_clip - b_ret[mb]) ** 2).mean()
+                    else:
+                        v_loss = 0.5 * ((value - b_ret[mb]) ** 2).mean()
+                    loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * model.entropy()
+                    optimizer.zero_grad()
+                    loss.backward()
+                    nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+                    optimizer.step()
+
+            # 5. the normaliser learns this rollout's statistics, for the next one
+            model.update_normalizer(obs_buf)
+            if update % cfg.eval_interval == 0 or update == cfg.num_updates:
+                run_eval(update)
+
+        model.load_state_dict(best_state)  # the weights that earned the fitness
+        result.env_steps = cfg.num_updates * cfg.batch_size
+        result.sim_steps = sim_steps
+        result.wall_time = time.perf_counter() - start
+        return result
 
 
 @torch.no_grad()
@@ -307,33 +320,3 @@ def gae(rewards, values, dones, next_value, next_done, gamma: float, lam: float)
         last = delta + gamma * lam * not_done * last
         adv[t] = last
     return adv, adv + values
-
-
-def _update(model, optimizer, cfg, np_rng, obs_buf, act_buf, logp_buf, rew_buf, done_buf,
-            val_buf, next_value, next_done):
-    adv, returns = gae(rew_buf, val_buf, done_buf, next_value, next_done, cfg.gamma,
-                       cfg.gae_lambda)
-    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-    b_obs, b_act, b_logp = flat(obs_buf), flat(act_buf), flat(logp_buf)
-    b_adv, b_ret, b_val = flat(adv), flat(returns), flat(val_buf)
-    for _ in range(cfg.update_epochs):
-        order = torch.from_numpy(np_rng.permutation(cfg.batch_size))
-        for mb in order.split(cfg.minibatch_size):
-            mean, value = model(b_obs[mb])
-            logp = _log_prob(mean, model.log_std, b_act[mb])
-            ratio = (logp - b_logp[mb]).exp()
-            a = b_adv[mb]
-            a = (a - a.mean()) / (a.std() + 1e-8)
-            pg_loss = -torch.min(ratio * a,
-                                 ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef) * a).mean()
-            if cfg.clip_value_loss:
-                v_clip = b_val[mb] + (value - b_val[mb]).clamp(-cfg.clip_coef, cfg.clip_coef)
-                v_loss = 0.5 * torch.max((value - b_ret[mb]) ** 2, (v_clip - b_ret[mb]) ** 2).mean()
-            else:
-                v_loss = 0.5 * ((value - b_ret[mb]) ** 2).mean()
-            entropy = (model.log_std + 0.5 + LOG_SQRT_2PI).sum()
-            loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
-            optimizer.zero_grad()
-            loss.backward()
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-            optimizer.step()

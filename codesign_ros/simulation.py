@@ -3,16 +3,15 @@
 PPO steps ``num_envs`` copies of one robot together: ``step(actions)`` takes one action row per
 environment and gives back every environment's next observation, reward and episode end. An
 environment whose episode ends is reset at once (auto-reset) with the seed
-``derive_seed(reset_seed, 4, k, episode)``, so the stream of episodes depends on the seed alone,
-wherever the simulator runs. ``rollout`` plays a whole PPO rollout with the stochastic policy
-and ``evaluate`` one episode of the deterministic one; they exist so that a remote simulator
-gets one message per rollout instead of one per step. ``LocalEnvs`` runs EvoGym in this
-process; the simulator bridge node serves the same batch to a remote trainer
-(``nodes/sim_client.RemoteEnvs``) and both give bit-identical results.
+``derive_seed(reset_seed, SEED_RESET, k, episode)``, so the stream of episodes depends on the
+seed alone, wherever the simulator runs. ``rollout`` plays a whole PPO rollout with the
+stochastic policy and ``evaluate`` one episode of the deterministic one (DeterministicEpisode);
+they exist so that a remote simulator gets one message per rollout instead of one per step.
+``LocalEnvs`` runs EvoGym in this process; the simulator bridge node serves the same batch to a
+remote trainer (``nodes/sim_client.RemoteEnvs``) and both give bit-identical results.
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -22,16 +21,13 @@ import torch
 from .envs import RobotEnv
 
 OBS_KINDS = ("flat", "graph")
-LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 
 class TrainingCancelled(Exception):
     """Raised inside training when its ``should_stop`` says so (a worker shutting down)."""
 
 
-def log_prob(mean, log_std, actions):
-    """Log-density of ``actions`` under the diagonal Gaussian policy, summed over actuators."""
-    return (-0.5 * ((actions - mean) / log_std.exp()) ** 2 - log_std - LOG_SQRT_2PI).sum(-1)
+SEED_RESET = 4  # derive_seed(reset_seed, SEED_RESET, env, episode): the auto-reset episodes
 
 
 def derive_seed(*parts: int) -> int:
@@ -103,7 +99,8 @@ class LocalEnvs:
         if seeds is None:
             if self.spec.reset_seed is None:
                 raise ValueError("reset() needs seeds when the batch has no reset_seed")
-            seeds = [derive_seed(self.spec.reset_seed, 4, k, 0) for k in range(self.num_envs)]
+            seeds = [derive_seed(self.spec.reset_seed, SEED_RESET, k, 0)
+                     for k in range(self.num_envs)]
         if len(seeds) != self.num_envs:
             raise ValueError(f"{len(seeds)} seeds for {self.num_envs} environments")
         self.episodes = [0] * self.num_envs
@@ -125,7 +122,7 @@ class LocalEnvs:
                 if truncated[k]:
                     final.append(self._observe(env, flat))
                 self.episodes[k] += 1
-                flat = env.reset(derive_seed(self.spec.reset_seed, 4, k, self.episodes[k]))
+                flat = env.reset(derive_seed(self.spec.reset_seed, SEED_RESET, k, self.episodes[k]))
             self.flats[k] = flat
             obs.append(self._observe(env, flat))
         obs = np.stack(obs)
@@ -153,8 +150,8 @@ class LocalEnvs:
                 raise TrainingCancelled(f"stopped at rollout step {t}")
             with torch.inference_mode():
                 mean = model.actor(torch.from_numpy(obs))
-                action = mean + model.log_std.exp() * torch.randn(mean.shape, generator=gen)
-                logp_buf[t] = log_prob(mean, model.log_std, action)
+                action = model.sample(mean, gen)
+                logp_buf[t] = model.log_prob(mean, action)
             obs_buf[t], act_buf[t] = obs, action
             step = self.step(action.numpy())
             rewards[t], terminated[t], truncated[t] = step.rewards, step.terminated, step.truncated
@@ -166,24 +163,45 @@ class LocalEnvs:
         return Rollout(obs_buf, act_buf, logp_buf, rewards, terminated, truncated, final, obs)
 
     def evaluate(self, model, seed: int) -> tuple[float, int]:
-        """Return (return, steps) of one full-length episode of the deterministic policy.
-
-        The deterministic policy is the Gaussian mean; the episode is played in the first
-        environment, reset with ``seed``; the return is of the raw task reward.
-        """
-        if self.spec.reset_seed is not None or self.num_envs != 1:
-            raise ValueError("evaluate() needs a batch of one environment without auto-reset")
-        obs = self.reset([seed])
-        total, steps = 0.0, 0
-        with torch.inference_mode():
-            while True:
-                step = self.step(model.actor(torch.from_numpy(obs)).numpy())
-                total += float(step.rewards[0])
-                steps += 1
-                if step.terminated[0] or step.truncated[0]:
-                    return total, steps
-                obs = step.obs
+        """Return (return, steps) of one full-length episode of the deterministic policy."""
+        return DeterministicEpisode(model, self, seed).run()
 
     def close(self) -> None:
         for env in self.envs:
             env.close()
+
+
+class DeterministicEpisode:
+    """One episode of a model's deterministic policy (the Gaussian mean), step by step.
+
+    It plays in ``envs``, a batch of one environment without auto-reset, reset with ``seed``;
+    the return is of the raw task reward. Training's evaluations (``run``), the simulator
+    bridge's evaluation player (a step per timer tick) and the Rerun rollout view (drawing the
+    state before each step) all play episodes through it.
+    """
+
+    def __init__(self, model, envs, seed: int):
+        if envs.spec.reset_seed is not None or envs.num_envs != 1:
+            raise ValueError("an evaluation needs a batch of one environment without auto-reset")
+        self.model, self.envs, self.seed = model, envs, int(seed)
+        self.obs = envs.reset([self.seed])   # [1, ...] what the next action is chosen from
+        self.t, self.total, self.done = 0, 0.0, False
+
+    def step(self) -> tuple[np.ndarray, Step]:
+        """Take one step; return the action (the policy mean, [1, A]) and the step."""
+        if self.done:
+            raise RuntimeError("the episode has ended")
+        with torch.inference_mode():
+            mean = self.model.actor(torch.from_numpy(self.obs)).numpy()
+        step = self.envs.step(mean)
+        self.t += 1
+        self.total += float(step.rewards[0])
+        self.done = bool(step.terminated[0] or step.truncated[0])
+        self.obs = step.obs
+        return mean, step
+
+    def run(self) -> tuple[float, int]:
+        """Play the rest of the episode; return (return, steps)."""
+        while not self.done:
+            self.step()
+        return self.total, self.t

@@ -386,19 +386,19 @@ class RunViz:
 
 def _play(rec, model, root: str, seed: int, max_steps, action_mode: str, dt: float) -> float:
     from .graph import VOXEL_SIZE
-    from .simulation import EnvSpec, LocalEnvs
+    from .simulation import DeterministicEpisode, EnvSpec, LocalEnvs
     envs = LocalEnvs(EnvSpec(model.task, np.asarray(model.body).tolist(), 1, model.obs_kind,
                              action_mode, max_steps))
     env = envs.envs[0]
     gat = hasattr(model, "attention")
     fixed_done: set[str] = set()
-    total, t = 0.0, 0
     was_training, threads = model.training, torch.get_num_threads()
     model.eval()
     torch.set_num_threads(1)  # one robot's tiny graph: threads cost ~40x more than they give
     try:
-        obs = envs.reset([int(seed)])
-        while True:
+        episode = DeterministicEpisode(model, envs, seed)
+        while not episode.done:
+            t = episode.t
             rec.reset_time()
             rec.set_time("step", sequence=t)
             rec.set_time("sim_time", duration=t * dt)
@@ -409,23 +409,16 @@ def _play(rec, model, root: str, seed: int, max_steps, action_mode: str, dt: flo
                 rec.log(f"{root}/{obj}", voxel_mesh(materials, polygons))
                 if fixed:
                     fixed_done.add(obj)
-            x = torch.from_numpy(obs)
             if gat:
-                alpha = model.attention(x)[0].numpy()
+                alpha = model.attention(torch.from_numpy(episode.obs))[0].numpy()
                 rec.log(f"{root}/attention", attention_lines(
                     env.point_positions(), env.graph.edge_index, alpha, VOXEL_SIZE))
-            with torch.inference_mode():
-                mean = model.actor(x)
-            step = envs.step(mean.numpy())
-            t += 1
-            total += float(step.rewards[0])
+            _, step = episode.step()
+            t = episode.t
             rec.set_time("step", sequence=t)
             rec.set_time("sim_time", duration=t * dt)
             rec.log(f"{root}/reward", rr.Scalars(float(step.rewards[0])))
-            rec.log(f"{root}/return", rr.Scalars(total))
-            if step.terminated[0] or step.truncated[0]:
-                break
-            obs = step.obs
+            rec.log(f"{root}/return", rr.Scalars(episode.total))
         rec.reset_time()
         rec.set_time("step", sequence=t)
         rec.set_time("sim_time", duration=t * dt)
@@ -437,4 +430,4 @@ def _play(rec, model, root: str, seed: int, max_steps, action_mode: str, dt: flo
         model.train(was_training)
         envs.close()
     rec.flush(timeout_sec=0.0)
-    return total
+    return episode.total

@@ -48,7 +48,7 @@ from visualization_msgs.msg import MarkerArray
 from .. import weights
 from ..envs import EDGE_SCALE, SIM_DT, action_to_sim
 from ..morphology import body_from_hash
-from ..simulation import EnvSpec, LocalEnvs
+from ..simulation import DeterministicEpisode, EnvSpec, LocalEnvs
 from ..wire import (
     DEFAULT_MAX_BLOB,
     WireError,
@@ -103,11 +103,17 @@ class Evaluation:
     model: object
     meta: dict
     envs: LocalEnvs
-    obs: np.ndarray
+    episode: DeterministicEpisode
     seed: int
-    t: int = 0
-    total: float = 0.0
     recorder: RolloutRecorder | None = None
+
+    @property
+    def t(self) -> int:
+        return self.episode.t
+
+    @property
+    def total(self) -> float:
+        return self.episode.total
 
 
 class SimulatorBridge(Node):
@@ -316,7 +322,8 @@ class SimulatorBridge(Node):
                 seed = self.eval_seed if self.eval_seed >= 0 else int(meta.get("eval_seed", 0))
                 envs = LocalEnvs(EnvSpec(meta["task"], body_from_hash(meta["body"]).tolist(), 1,
                                          model.obs_kind, meta.get("action_mode", "centered")))
-                self.current = Evaluation(model.eval(), meta, envs, envs.reset([seed]), seed)
+                self.current = Evaluation(model.eval(), meta, envs,
+                                          DeterministicEpisode(model, envs, seed), seed)
             except (ValueError, KeyError, RuntimeError) as exc:
                 self.get_logger().error(f"cannot evaluate robot {meta.get('robot_id')}: {exc}")
         if self.current is not None and self.record:
@@ -331,12 +338,8 @@ class SimulatorBridge(Node):
         if ev is None:
             self.eval_timer.cancel()
             return
-        with torch.inference_mode():
-            mean = ev.model.actor(torch.from_numpy(ev.obs)).numpy()
-        step = ev.envs.step(mean)
-        ev.obs, ev.t = step.obs, ev.t + 1
-        ev.total += float(step.rewards[0])
-        done = bool(step.terminated[0] or step.truncated[0])
+        mean, step = ev.episode.step()
+        done = ev.episode.done
         robot_id = _int_or_none(ev.meta.get("robot_id"))
         sim_time = ev.t * SIM_DT
         shown = self._show(f"eval-{robot_id}", robot_id, ev.envs,
