@@ -41,7 +41,7 @@ def episode(bridge: SimulatorBridge, blob: UInt8MultiArray) -> tuple[float, int]
     t0 = time.perf_counter()
     bridge.on_evaluate(blob)
     steps = 0
-    while bridge.current is not None:
+    while bridge.player.current is not None:
         bridge.on_eval_step()
         steps += 1
     return time.perf_counter() - t0, steps
@@ -65,10 +65,11 @@ def main(argv=None) -> dict:
         bridge = SimulatorBridge()
         try:
             per_step = {True: [], False: []}
+            recordings = bridge.player.recordings
             episode(bridge, msg)  # warm-up: imports, first env, marker cache
             for r in range(args.rounds):
                 for record in ((True, False) if r % 2 == 0 else (False, True)):
-                    bridge.record = record
+                    bridge.player.recordings = recordings if record else None
                     seconds, steps = episode(bridge, msg)
                     per_step[record].append(seconds / steps)
             size = sum(f.stat().st_size for f in os.scandir(tmp)) / max(1, len(os.listdir(tmp)))

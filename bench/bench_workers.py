@@ -29,7 +29,7 @@ def run(workers: int, tmp: Path, domain: int) -> dict:
         for i in range(workers):
             nodes.start(f"w{i}", "trainer_worker", f"worker_name:=w{i}", "poll_period_s:=0.2")
         if manager.wait(timeout=1800) != 0:
-            raise RuntimeError(f"manager failed; see {nodes.log('manager')}")
+            raise RuntimeError(f"manager failed; see {nodes.log_path('manager')}")
     finally:
         nodes.stop()
     first = nodes.stamps("manager", "leased job")[0]

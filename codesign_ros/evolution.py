@@ -193,7 +193,8 @@ def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
                                   PolicyConfig(**cfg), seed=job.init_seed)
     res: TrainResult = train_ppo(model, job.task, job.ppo, job.seed, on_eval=on_eval,
                                  should_stop=should_stop, make_envs=make_envs or LocalEnvs)
-    # the model now holds the weights of its best evaluation, the one that gave its fitness
+    # Algorithm 1: "fitness = best evaluation return"; the model now holds the weights of that
+    # evaluation, the ones that earned the fitness
     blob = weights.to_bytes(model, {
         "job_id": job.job_id, "robot_id": str(job.robot_id), "fitness": repr(res.fitness),
         "eval_update": res.best_update, "eval_seed": evaluation_seed(job.seed),
@@ -304,6 +305,11 @@ class CoDesign:
         return self.out / "robots"
 
     def make_job(self, robot: Robot) -> Job:
+        """Return a newborn's job (Algorithm 1: "initial weights by method").
+
+        gat-*: MapWeights from the parent; mlp-transfer: the Harada & Iba transfer; mlp, and
+        every robot of generation 0: fresh weights (``init_weights`` None).
+        """
         cfg = self.config
         init = None
         if robot.parent is not None and cfg.method != "mlp":

@@ -117,18 +117,22 @@ def map_weights(parent_actor_critic: ActorCritic, parent_body, child_body, task:
                          f"{child_body.shape}")
     if parent.task != task:
         raise ValueError(f"the parent was trained on {parent.task}, not {task}")
+    # 1. a fresh actor-critic for the child body (seeded); the node and actuator maps by cell
     child = make_actor_critic(parent.method, child_body, task, parent.config, seed=seed)
     g_parent, g_child = build_graph(parent_body), build_graph(child_body)
     mapping = Mapping(nodes=node_correspondence(g_child, g_parent),
                       actuators=actuator_correspondence(g_child, g_parent))
     with torch.no_grad():
         if isinstance(parent, GATActorCritic):
+            # 2. GAT layers and MLP hidden layers whole; 4. the critic whole
             for name in ("actor_gat", "critic_gat", "actor_body", "critic_body", "critic_out"):
                 _copy_module(getattr(child, name), getattr(parent, name))
+            # 5. the observation normaliser
             if parent.per_node:
                 _map_normalizer(child.obs_norm, parent.obs_norm, mapping.nodes)
             else:
                 _copy_module(child.obs_norm, parent.obs_norm)
+            # 3. output rows of matched actuators (new ones keep fresh rows, removed ones go)
             if parent.shared_head:
                 _copy_module(child.actor_out, parent.actor_out)
                 _copy_rows(child.log_std, parent.log_std, mapping.actuators)

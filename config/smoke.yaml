@@ -9,4 +9,4 @@ ppo:
   num_minibatches: 2
   update_epochs: 2
   num_updates: 2
-  eval_interval: 1
+  eval_interval: 2   # evaluations at updates 0 and 2: full episodes are most of a smoke run

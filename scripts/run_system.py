@@ -12,12 +12,10 @@ import argparse
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-BIN = Path(sys.executable).parent
+from codesign_ros.nodes.processes import NodeProcesses
 
 
 def main() -> int:
@@ -33,18 +31,13 @@ def main() -> int:
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", "42"))
-    procs: dict[str, subprocess.Popen] = {}
+    nodes = NodeProcesses(out / "logs", os.environ.get("ROS_DOMAIN_ID", "42"))
+    procs = nodes.procs
 
-    def start(name: str, exe: str, *params: str) -> subprocess.Popen:
-        cmd = [str(BIN / exe), "--ros-args"] + [a for p in params for a in ("-p", p)]
-        log = open(logs / f"{name}.log", "w")
-        procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
-        print(f"[system] started {name} (pid {procs[name].pid}), log {logs / (name + '.log')}")
-        return procs[name]
+    def start(name: str, exe: str, *params: str):
+        proc = nodes.start(name, exe, *params)
+        print(f"[system] started {name} (pid {proc.pid}), log {nodes.log_path(name)}")
+        return proc
 
     interrupted = []
     signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
@@ -92,16 +85,8 @@ def main() -> int:
     except KeyboardInterrupt:
         code = 130
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for name, p in procs.items():
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                print(f"[system] {name} did not stop in 30 s; killing pid {p.pid}")
-                p.kill()
-                p.wait()
+        for name in nodes.stop_all(timeout=30):
+            print(f"[system] {name} did not stop in 30 s; killed pid {procs[name].pid}")
         print(f"[system] stopped {len(procs)} processes")
     if code == 0:
         best = json.loads((out / "best.json").read_text())

@@ -1,14 +1,12 @@
 import hashlib
 import itertools
 import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from codesign_ros.nodes.processes import NodeProcesses
 
 # DDS discovery stays on this machine, on ROS domains of the test run's own (README, the system
 # of nodes). Under pytest-xdist every worker gets its own band of domains, so tests that run at
@@ -37,7 +35,6 @@ def rng():
     return np.random.default_rng(12345)
 
 
-BIN = Path(sys.executable).parent
 # Tests that start node or other long-lived processes, or build the package: `make test-fast`
 # leaves them out (with the learning tests, marked slow).
 _PROCESS_FIXTURES = {"system", "ros_here", "install"}
@@ -49,54 +46,19 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.processes)
 
 
-class System:
-    """Starts nodes on a private ROS domain (localhost discovery) and stops them by PID."""
+class System(NodeProcesses):
+    """Node processes on a ROS domain of this test worker's own, stopped by PID."""
 
     def __init__(self, tmp: Path):
+        super().__init__(tmp, _next_domain())
         self.tmp = tmp
-        self.env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                        ROS_DOMAIN_ID=str(_next_domain()))
-        self.procs: dict[str, subprocess.Popen] = {}
-
-    def start(self, name: str, exe: str, *params: str, remaps=()) -> subprocess.Popen:
-        args = [str(BIN / exe), "--ros-args"]
-        for p in params:
-            args += ["-p", p]
-        for r in remaps:
-            args += ["-r", r]
-        log = open(self.tmp / f"{name}.log", "w")
-        proc = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT)
-        self.procs[name] = proc
-        return proc
-
-    def log(self, name: str) -> str:
-        return (self.tmp / f"{name}.log").read_text()
-
-    def wait_log(self, name: str, text: str, timeout: float = 120) -> None:
-        deadline = time.time() + timeout
-        while time.time() < deadline:
-            if text in self.log(name):
-                return
-            time.sleep(0.05)
-        raise AssertionError(f"{name} never logged {text!r}:\n{self.log(name)}")
-
-    def stop_all(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
 
 
 @pytest.fixture
 def system(tmp_path):
     s = System(tmp_path)
     yield s
-    s.stop_all()
+    s.stop_all(timeout=20)
 
 
 @pytest.fixture

@@ -4,14 +4,12 @@ memory, no real network interface); the worker trains every robot of a run for t
 import json
 import os
 import shutil
-import signal
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-BIN = Path(sys.executable).parent
+from codesign_ros.nodes.processes import NodeProcesses
+
 TAG = f"{os.getpid() % 10000}"
 NS_A, NS_B = f"cdA{TAG}", f"cdB{TAG}"
 VETH_A, VETH_B = f"cdva{TAG}", f"cdvb{TAG}"
@@ -52,36 +50,20 @@ def _rx_bytes(ns: str, dev: str) -> int:
                               check=True, capture_output=True, text=True).stdout)
 
 
+@pytest.mark.processes
 def test_worker_in_another_namespace_trains_the_run(two_hosts, tmp_path):
-    domain = str(10 + os.getpid() % 80)
-    procs, logs = {}, {}
-
-    def start(name, ns, peer, exe, *params):
-        env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                   ROS_STATIC_PEERS=peer, FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
-        args = ["ip", "netns", "exec", ns, str(BIN / exe), "--ros-args"]
-        for p in params:
-            args += ["-p", p]
-        logs[name] = tmp_path / f"{name}.log"
-        # `ip netns exec` execs the node: the PID is the node's own
-        procs[name] = subprocess.Popen(args, env=env, stdout=open(logs[name], "w"),
-                                       stderr=subprocess.STDOUT)
-
+    # DDS over UDP to the other namespace's address only (each namespace has its own loopback)
+    nodes = NodeProcesses(tmp_path, 10 + os.getpid() % 80, FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
     try:
-        start("manager", NS_A, ADDR_B, "evolution_manager", "config:=config/smoke.yaml",
-              f"output_dir:={tmp_path / 'run'}", "robots:=3", "population_size:=3")
-        start("worker", NS_B, ADDR_A, "trainer_worker", "worker_name:=host-b")
-        assert procs["manager"].wait(timeout=300) == 0, logs["manager"].read_text()
+        # `ip netns exec` execs the node: the PID is the node's own
+        nodes.start("manager", "evolution_manager", "config:=config/smoke.yaml",
+                    f"output_dir:={tmp_path / 'run'}", "robots:=3", "population_size:=3",
+                    prefix=("ip", "netns", "exec", NS_A), env={"ROS_STATIC_PEERS": ADDR_B})
+        nodes.start("worker", "trainer_worker", "worker_name:=host-b",
+                    prefix=("ip", "netns", "exec", NS_B), env={"ROS_STATIC_PEERS": ADDR_A})
+        assert nodes.procs["manager"].wait(timeout=300) == 0, nodes.log("manager")
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        nodes.stop_all(timeout=20)
     run = tmp_path / "run"
     assert json.loads((run / "summary.json").read_text())["robots_trained"] == 3
     robots = [json.loads(p.read_text()) for p in (run / "robots").glob("*.json")]

@@ -19,11 +19,11 @@ from std_msgs.msg import Float32MultiArray, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from codesign_ros import weights
+from codesign_ros.envs import SIM_DT
 from codesign_ros.graph import build_graph
 from codesign_ros.morphology import body_hash, random_body
 from codesign_ros.nodes import replay
 from codesign_ros.nodes.recording import RolloutRecorder, read_recording, recording_metadata
-from codesign_ros.nodes.simulator_bridge import SIM_DT
 from codesign_ros.nodes.views import from_matrix
 from codesign_ros.policies import make_actor_critic
 from codesign_ros.simulation import EnvSpec, LocalEnvs

@@ -53,7 +53,7 @@ def _python(*args, timeout=600) -> str:
 @pytest.mark.parametrize("method", ["mlp", "gat-local"])
 def test_the_same_job_gives_the_same_numbers_in_any_process(method):
     fresh = json.loads(_python("-c", TRAIN, method, "1", "0").splitlines()[-1])
-    late = json.loads(_python("-c", TRAIN, method, "2", "2").splitlines()[-1])
+    late = json.loads(_python("-c", TRAIN, method, "2", "1").splitlines()[-1])
     assert late == fresh
 
 
