@@ -54,6 +54,17 @@ class System(NodeProcesses):
         self.tmp = tmp
 
 
+@pytest.fixture(scope="session")
+def smoke_reference(tmp_path_factory) -> Path:
+    """The single-process run of config/smoke.yaml that the systems of nodes must reproduce
+    (one per test worker: it is a pure function of the config)."""
+    from codesign_ros.config import load_config
+    from codesign_ros.evolution import run_codesign
+    out = tmp_path_factory.mktemp("smoke-reference")
+    run_codesign(load_config("config/smoke.yaml"), out)
+    return out
+
+
 @pytest.fixture
 def system(tmp_path):
     s = System(tmp_path)

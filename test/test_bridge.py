@@ -148,15 +148,12 @@ def test_worker_reports_a_missing_bridge_and_gives_the_job_back(system, tmp_path
     assert json.loads((out / "summary.json").read_text())["robots_trained"] == 3
 
 
-def test_system_with_bridges_reproduces_the_single_process_run(system, tmp_path):
+def test_system_with_bridges_reproduces_the_single_process_run(system, smoke_reference,
+                                                               tmp_path):
     """manager + 2 workers, each simulating in its own bridge: the same science as one process;
     the bridges also play the best robot of every generation."""
     import json
-
-    from codesign_ros.config import load_config
-    from codesign_ros.evolution import run_codesign
-    single = tmp_path / "single"
-    run_codesign(load_config("config/smoke.yaml"), single)
+    single = smoke_reference
     out = tmp_path / "distributed"
     for b in ("sim1", "sim2"):
         system.start(b, "simulator_bridge", f"bridge_name:={b}", "evaluate_best:=" +

@@ -6,14 +6,12 @@ import time
 import numpy as np
 
 from codesign_ros.config import load_config
-from codesign_ros.evolution import run_codesign
 
 SMOKE = "config/smoke.yaml"
 
 
-def test_two_workers_reproduce_the_single_process_run(system, tmp_path):
-    single = tmp_path / "single"
-    run_codesign(load_config(SMOKE), single)
+def test_two_workers_reproduce_the_single_process_run(system, smoke_reference, tmp_path):
+    single = smoke_reference
     out = tmp_path / "distributed"
     # rerun:=off as the README writes it (ROS reads it as the boolean false)
     manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
@@ -159,9 +157,8 @@ def test_a_bad_parameter_stops_the_manager_with_a_clear_error(system, tmp_path):
     assert "Traceback" not in log
 
 
-def test_a_killed_manager_resumes_to_the_same_result(system, tmp_path):
-    single = tmp_path / "single"
-    run_codesign(load_config(SMOKE), single)
+def test_a_killed_manager_resumes_to_the_same_result(system, smoke_reference, tmp_path):
+    single = smoke_reference
     out = tmp_path / "run"
     params = (f"config:={SMOKE}", f"output_dir:={out}", "lease_timeout_s:=5.0")
     first = system.start("manager1", "evolution_manager", *params)

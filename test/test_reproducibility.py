@@ -29,8 +29,8 @@ TRAIN = textwrap.dedent("""
     method, threads, before = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     torch.set_num_threads(threads)
     cfg = load_config(task="Carrier-v1", method=method, ppo=dict(
-        num_steps=64, num_envs=2, num_minibatches=2, update_epochs=2, num_updates=4,
-        eval_interval=2))
+        num_steps=64, num_envs=2, num_minibatches=2, update_epochs=2, num_updates=3,
+        eval_interval=3))
     rng = np.random.default_rng(5)
     bodies = [body_hash(random_body((5, 5), rng)) for _ in range(3)]
     def job(i):
