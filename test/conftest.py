@@ -44,6 +44,8 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if _PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.processes)
+    # the learning tests (minutes each) first, so that no core ends the run alone on one
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
 class System(NodeProcesses):

@@ -124,10 +124,14 @@ def test_evaluate_shows_a_shared_head_robot_in_rerun_with_its_attention(tmp_path
 
 def test_the_run_command_saves_its_generations_and_the_best_robot(tmp_path):
     from codesign_ros.cli import main
-    args = ["run", "--config", str(SMOKE), "--task", "Walker-v0", "--out"]
-    assert main([*args, str(tmp_path / "off"), "--rerun", "off"]) == 0
+    one_generation = tmp_path / "one-generation.yaml"  # enough to show rerun off writes nothing
+    one_generation.write_text(SMOKE.read_text().replace("robots: 5", "robots: 3"))
+    args = ["run", "--task", "Walker-v0", "--out"]
+    assert main([*args, str(tmp_path / "off"), "--config", str(one_generation),
+                 "--rerun", "off"]) == 0
+    assert (tmp_path / "off" / "summary.json").exists()
     assert not (tmp_path / "off" / "run.rrd").exists()
-    assert main([*args, str(tmp_path / "save")]) == 0  # save is the default
+    assert main([*args, str(tmp_path / "save"), "--config", str(SMOKE)]) == 0  # save: default
     rrd = tmp_path / "save" / "run.rrd"
     _verify(rrd)
     entities = _entities(rrd)
