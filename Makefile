@@ -21,9 +21,9 @@ run: setup
 test: setup lint
 	$(PY) -m pytest -q -n $(shell nproc) --dist worksteal
 
-# the edit-test loop: no node processes or other subprocesses, no learning tests
+# the edit-test loop: no node processes or other subprocesses, no whole co-designs, no learning
 test-fast: setup lint
-	$(PY) -m pytest -q -n $(shell nproc) -m "not slow and not processes"
+	$(PY) -m pytest -q -n $(shell nproc) -m "not slow and not processes and not codesign"
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -35,15 +35,20 @@ def rng():
     return np.random.default_rng(12345)
 
 
-# Tests that start node or other long-lived processes, or build the package: `make test-fast`
-# leaves them out (with the learning tests, marked slow).
-_PROCESS_FIXTURES = {"system", "ros_here", "install"}
+# `make test-fast` leaves out the tests that start node or other long-lived processes or build
+# the package (marked processes), that run whole co-designs (codesign) or learn (slow); the
+# first two are marked here by the fixtures they use, the rest by hand.
+_PROCESS_FIXTURES = {"system", "ros_here", "install", "finished_run"}
+_CODESIGN_FIXTURES = {"run_dir", "saved_run", "run_dirs", "summarized", "smoke_reference"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if _PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
+        fixtures = set(getattr(item, "fixturenames", ()))
+        if _PROCESS_FIXTURES & fixtures:
             item.add_marker(pytest.mark.processes)
+        if _CODESIGN_FIXTURES & fixtures:
+            item.add_marker(pytest.mark.codesign)
     # the learning tests (minutes each) first, so that no core ends the run alone on one
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 

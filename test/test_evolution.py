@@ -41,6 +41,7 @@ def _check_run(out, cfg):
     ("gat-local", {}), ("gat-global", {}), ("mlp-transfer", {}), ("mlp", {}),
     ("gat-local", {"actor_head": "shared", "node_norm": "node"}),
     ("gat-global", {"actor_head": "shared"})])
+@pytest.mark.codesign
 def test_a_smoke_codesign_runs_to_the_end(method, policy, tmp_path):
     cfg = load_config(SMOKE, method=method)
     cfg = cfg.replace(policy=dataclasses.replace(cfg.policy, **policy))
@@ -58,6 +59,7 @@ def test_a_smoke_codesign_runs_to_the_end(method, policy, tmp_path):
             assert fit.setdefault(r["id"], r["fitness"]) == r["fitness"]
 
 
+@pytest.mark.codesign
 def test_children_are_valid_new_bodies_of_survivors(tmp_path):
     cfg = load_config(SMOKE, robots=9, population_size=4)
     run_codesign(cfg, tmp_path)
@@ -92,6 +94,7 @@ def test_results_count_once(tmp_path):
     assert run.robots[robot.id].fitness == 1.5
 
 
+@pytest.mark.processes
 def test_a_killed_run_resumes_to_the_same_result(tmp_path):
     cfg_file = tmp_path / "seven.yaml"
     cfg_file.write_text(open(SMOKE).read().replace("robots: 5", "robots: 7"))

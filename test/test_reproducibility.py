@@ -50,6 +50,7 @@ def _python(*args, timeout=600) -> str:
     return out.stdout
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("method", ["mlp", "gat-local"])
 def test_the_same_job_gives_the_same_numbers_in_any_process(method):
     fresh = json.loads(_python("-c", TRAIN, method, "1", "0").splitlines()[-1])

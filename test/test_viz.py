@@ -122,6 +122,7 @@ def test_evaluate_shows_a_shared_head_robot_in_rerun_with_its_attention(tmp_path
     assert entities["/rollout/robot/attention"]["rows"] == entities["/rollout/robot/return"]["rows"]
 
 
+@pytest.mark.codesign
 def test_the_run_command_saves_its_generations_and_the_best_robot(tmp_path):
     from codesign_ros.cli import main
     one_generation = tmp_path / "one-generation.yaml"  # enough to show rerun off writes nothing
