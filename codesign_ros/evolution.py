@@ -473,8 +473,8 @@ def default_out_dir(config: RunConfig) -> Path:
     return Path("runs") / f"{config.task}-{config.method}-seed{config.seed}"
 
 
-def run_codesign(config: RunConfig, out_dir=None, progress: Callable[[str], None] | None = None,
-                 trainer: Callable[[Job], JobResult] = train_job) -> dict:
+def run_codesign(config: RunConfig, out_dir=None,
+                 progress: Callable[[str], None] | None = None) -> dict:
     """Run (or resume) a whole co-design in this process; returns CoDesign.summary().
 
     Results go to ``out_dir`` (default runs/<task>-<method>-seed<seed>).
@@ -492,7 +492,7 @@ def run_codesign(config: RunConfig, out_dir=None, progress: Callable[[str], None
     while not run.finished:
         for robot in run.newborns():
             t0 = time.perf_counter()
-            result = trainer(run.make_job(robot))
+            result = train_job(run.make_job(robot))
             run.record(result)
             say(f"gen {run.generation} robot {robot.id} (parent {robot.parent}) "
                 f"fitness {result.fitness:.3f} (initial {result.initial_return:.3f}) "
