@@ -45,6 +45,9 @@ VARIANTS = {  # name: (method, PolicyConfig keys[, PPOConfig keys])
     "gat-local/rows+lr1e-3": ("gat-local", {}, {"learning_rate": 1e-3}),
     "gat-local/shared+lr1e-3": ("gat-local", {"actor_head": "shared"}, {"learning_rate": 1e-3}),
     "mlp+lr1e-3": ("mlp", {}, {"learning_rate": 1e-3}),  # the same lever for the baseline
+    # the action std: start at exp(-1) = 0.37 instead of 1, so the gait must live in the mean
+    "gat-local/rows+std0.37": ("gat-local", {"log_std_init": -1.0}),
+    "mlp+std0.37": ("mlp", {"log_std_init": -1.0}),
 }
 DEFAULT_VARIANTS = ("mlp", "gat-local/rows", "gat-local/shared", "gat-local/shared+node-norm",
                     "gat-global/rows")
