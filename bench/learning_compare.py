@@ -48,6 +48,10 @@ VARIANTS = {  # name: (method, PolicyConfig keys[, PPOConfig keys])
     # the action std: start at exp(-1) = 0.37 instead of 1, so the gait must live in the mean
     "gat-local/rows+std0.37": ("gat-local", {"log_std_init": -1.0}),
     "mlp+std0.37": ("mlp", {"log_std_init": -1.0}),
+    # the message passing and the critic
+    "gat-local/rows+edge-msg": ("gat-local", {"edge_messages": True}),
+    "gat-local/rows+2layers": ("gat-local", {"gat_layers": 2}),
+    "gat-local/rows+critic-shared": ("gat-local", {"critic_head": "shared"}),
 }
 DEFAULT_VARIANTS = ("mlp", "gat-local/rows", "gat-local/shared", "gat-local/shared+node-norm",
                     "gat-global/rows")

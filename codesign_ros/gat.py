@@ -21,6 +21,19 @@ so the logits are one broadcast sum [B, H, N, N] plus a diagonal, masked to the 
 (-inf elsewhere): no gathers or scatters. a_src.x' = x (W^T a_src) is folded into one [F, H]
 matrix. ``reference_gat`` calls GATConv on the same batch as one disjoint graph; tests hold the
 two equal in value and gradient.
+
+Edge messages (``PolicyConfig.edge_messages``; not in GATConv or the paper): a layer may carry a
+linear map ``edge_msg`` (W_m: [H*C, 2]) so that each message also carries its edge's offset,
+
+    out_i    = sum_j alpha_ij (x'_j + W_m e_ji)
+
+Since the alpha_ij of node i sum to 1 and e_ji = s (p_j - p_i) (the self-loop's: s (m_i - p_i),
+m_i the mean in-neighbour position), the added term is, per head,
+
+    s W_m [ (alpha p)_i - p_i + alpha_ii (m_i - p_i) ]
+
+one more [N, N] x [N, 2] product. ``reference_gat`` adds it edge by edge from GATConv's own
+attention weights.
 """
 from __future__ import annotations
 
@@ -67,7 +80,14 @@ def dense_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor, scale: f
     """
     return _dense(conv.lin.weight, conv.att_src, conv.att_dst, conv.lin_edge.weight,
                   conv.att_edge, conv.heads, conv.out_channels, conv.concat, conv.bias,
-                  conv.negative_slope, graph, x, pos, scale, return_attention)
+                  conv.negative_slope, graph, x, pos, scale, return_attention,
+                  _edge_msg(conv))
+
+
+def _edge_msg(conv: GATConv) -> Tensor | None:
+    """W_m [H*C, 2] of a layer with edge messages, else None."""
+    msg = getattr(conv, "edge_msg", None)
+    return None if msg is None else msg.weight
 
 
 def dense_gat_pair(first: GATConv, second: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor,
@@ -81,19 +101,23 @@ def dense_gat_pair(first: GATConv, second: GATConv, graph: FixedGraph, x: Tensor
     if not (first.concat and second.concat and first.heads == second.heads
             and first.out_channels == second.out_channels):
         raise ValueError("dense_gat_pair needs two concatenating GATConv of the same shape")
+    if (_edge_msg(first) is None) != (_edge_msg(second) is None):
+        raise ValueError("dense_gat_pair needs both layers with edge messages or neither")
     h, c = first.heads, first.out_channels
+    w_msg = None if _edge_msg(first) is None else torch.cat([_edge_msg(first),
+                                                              _edge_msg(second)])
     out = _dense(torch.cat([first.lin.weight, second.lin.weight]),
                  torch.cat([first.att_src, second.att_src], 1),
                  torch.cat([first.att_dst, second.att_dst], 1),
                  torch.cat([first.lin_edge.weight, second.lin_edge.weight]),
                  torch.cat([first.att_edge, second.att_edge], 1),
                  2 * h, c, True, torch.cat([first.bias, second.bias]),
-                 first.negative_slope, graph, x, pos, scale, False)
+                 first.negative_slope, graph, x, pos, scale, False, w_msg)
     return out[..., : h * c], out[..., h * c:]
 
 
 def _dense(w, att_src, att_dst, w_edge, att_edge, heads, ch, concat, bias, slope,
-           graph, x, pos, scale, return_attention):
+           graph, x, pos, scale, return_attention, w_msg=None):
     b, n, _ = x.shape                                                   # w: [H*C, F]
     att = torch.cat([att_src, att_dst], 0).view(2, heads, ch, 1)
     w_att = (w.view(1, heads, ch, -1) * att).sum(2)                     # [2, H, F]
@@ -108,7 +132,13 @@ def _dense(w, att_src, att_dst, w_edge, att_edge, heads, ch, concat, bias, slope
     logits = u.unsqueeze(2) + v.unsqueeze(3) + torch.diag_embed(loop)   # [B, H, dst, src]
     logits = F.leaky_relu(logits, slope) + graph.mask
     alpha = torch.softmax(logits, dim=-1)
-    out = (alpha @ h).transpose(1, 2)                                   # [B, N, H, C]
+    out = alpha @ h                                                     # [B, H, N, C]
+    if w_msg is not None:
+        p = pos.unsqueeze(1)                                            # [B, 1, N, 2]
+        self_w = torch.diagonal(alpha, dim1=-2, dim2=-1).unsqueeze(-1)  # [B, H, N, 1]
+        off = (alpha @ p - p + self_w * (graph.mean_in @ pos - pos).unsqueeze(1)) * scale
+        out = out + off @ w_msg.view(heads, ch, 2).transpose(1, 2)      # [B, H, N, C]
+    out = out.transpose(1, 2)                                           # [B, N, H, C]
     out = out.reshape(b, n, heads * ch) if concat else out.mean(dim=2)
     if bias is not None:
         out = out + bias
@@ -123,4 +153,19 @@ def reference_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor,
     offsets = (torch.arange(b) * n).repeat_interleave(e)
     big_index = graph.edge_index.repeat(1, b) + offsets
     edge_attr = edge_features(graph, pos, scale).reshape(b * e, -1)
-    return conv(x.reshape(b * n, f), big_index, edge_attr).view(b, n, -1)
+    w_msg = _edge_msg(conv)
+    if w_msg is None:
+        return conv(x.reshape(b * n, f), big_index, edge_attr).view(b, n, -1)
+    out, (index, alpha) = conv(x.reshape(b * n, f), big_index, edge_attr,
+                               return_attention_weights=True)
+    # each edge's offset, the self-loops' the mean of the node's incoming offsets (as GATConv)
+    sums = torch.zeros_like(edge_attr[:b * n]).index_add_(0, big_index[1], edge_attr)
+    deg = torch.zeros(b * n).index_add_(0, big_index[1], torch.ones(b * e)).clamp(min=1)
+    src, dst = index
+    offset = torch.where((src == dst).unsqueeze(-1), (sums / deg.unsqueeze(-1))[dst],
+                         (pos.reshape(b * n, 2)[src] - pos.reshape(b * n, 2)[dst]) * scale)
+    heads, ch = conv.heads, conv.out_channels
+    msg = (offset @ w_msg.t()).view(-1, heads, ch) * alpha.unsqueeze(-1)      # [E', H, C]
+    extra = msg.new_zeros(b * n, heads, ch).index_add_(0, dst, msg)
+    extra = extra.reshape(b * n, heads * ch) if conv.concat else extra.mean(dim=1)
+    return (out + extra).view(b, n, -1)

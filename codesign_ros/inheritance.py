@@ -4,7 +4,8 @@ MapWeights (the paper's Algorithm 2), for GAT actor-critics. Let the parent have
 P_1..P_Ap and the child C_1..C_Ac, each identified by its voxel cell (row, col) on the shared grid.
 
     1. child  <- a fresh actor-critic for the child body (seeded)
-    2. copy GAT layers and MLP hidden layers whole (their shapes do not depend on the body)
+    2. copy GAT layers (every round) and MLP hidden layers whole (their shapes do not depend on
+       the body)
     3. for each child actuator k whose cell holds a parent actuator m:
            actor_out.weight[k, :] <- parent actor_out.weight[m, :]    (``rows`` head only)
            actor_out.bias[k]      <- parent actor_out.bias[m]         (``rows`` head only)
@@ -12,7 +13,7 @@ P_1..P_Ap and the child C_1..C_Ac, each identified by its voxel cell (row, col) 
        child actuators with no parent counterpart keep their fresh random rows; parent
        actuators absent in the child are dropped. The ``shared`` head's output layer serves
        every actuator, so it is copied whole.
-    4. copy the critic whole (its output is one value for any body)
+    4. copy the critic whole (its output is one value for any body, either critic head)
     5. the observation normaliser: per channel (``node_norm: channel``) it is copied whole; per
        node (``node``) child node i takes the statistics of its parent node
        (graph.node_correspondence, by grid position) and unmatched nodes start fresh.
@@ -125,8 +126,9 @@ def map_weights(parent_actor_critic: ActorCritic, parent_body, child_body, task:
     with torch.no_grad():
         if isinstance(parent, GATActorCritic):
             # 2. GAT layers and MLP hidden layers whole; 4. the critic whole
-            for name in ("actor_gat", "critic_gat", "actor_body", "critic_body", "critic_out"):
-                _copy_module(getattr(child, name), getattr(parent, name))
+            for name in GATActorCritic.BODY_FREE:
+                if hasattr(parent, name):
+                    _copy_module(getattr(child, name), getattr(parent, name))
             # 5. the observation normaliser
             if parent.per_node:
                 _map_normalizer(child.obs_norm, parent.obs_norm, mapping.nodes)

@@ -6,8 +6,9 @@ actuators and node features x [B, N, F] (graph.py / envs.py):
     x_n   = clip((x - mu) / sigma, -10, 10)            running normalisation (``node_norm``)
     x_n   = mean_nodes(x_n) on every node               (gat-global only)
     h     = ELU(GATConv(x_n, edges, e))                 [B, N, H*C], e = edge offsets in voxels
+            (``gat_layers`` rounds of it; ``edge_messages`` adds W_m e_ji to each message)
     g     = mean_nodes(h)                               [B, H*C]
-    critic= Linear_1(tanh MLP'(g)) -> value             [B]
+    critic= Linear_1(tanh MLP'(g)) -> value             [B]   (``critic_head: pooled``)
 
 and one of two actor heads (``actor_head``):
 
@@ -18,7 +19,11 @@ and one of two actor heads (``actor_head``):
 with a state-free per-actuator log-std [A]. With ``rows`` everything but the two output layers
 and the log-std is independent of the body; with ``shared`` only the log-std depends on it. That
 is what MapWeights (inheritance.py) exploits. The actor and critic have separate GAT layers and
-MLPs.
+MLPs. ``critic_head: shared`` gives the critic the shared head's readout: value = mean over
+actuators a of Linear_1(tanh MLP'(z_a)).
+
+The paper's controller is one GAT layer without edge messages, the ``rows`` actor and the
+``pooled`` critic: the defaults.
 
 Normalisation of node features (``node_norm``): ``channel`` keeps one mean and variance per
 feature channel over all nodes (the paper's description leaves this open); ``node`` keeps them
@@ -47,6 +52,7 @@ from .morphology import check_body
 
 METHODS = ("gat-local", "gat-global", "mlp-transfer", "mlp")
 ACTOR_HEADS = ("rows", "shared")
+CRITIC_HEADS = ("pooled", "shared")
 NODE_NORMS = ("channel", "node")
 
 
@@ -98,6 +104,14 @@ class PolicyConfig:
     node_norm: str = "channel"
     """GAT node-feature normalisation: 'channel' (one mean/variance per channel over all nodes)
     or 'node' (per node and channel; material channels raw)"""
+    gat_layers: int = 1
+    """message-passing rounds: GAT layers, each followed by ELU (the paper's: 1)"""
+    edge_messages: bool = False
+    """add W_m e_ji to every message, so the edge offsets reach the node embeddings and not
+    only the attention logits (the paper's: False)"""
+    critic_head: str = "pooled"
+    """GAT critic readout: 'pooled' (the paper's: pooled vector -> MLP -> value) or 'shared'
+    (the actor's shared readout per actuator, averaged over actuators)"""
 
     def __post_init__(self):
         if self.actor_head not in ACTOR_HEADS:
@@ -106,6 +120,16 @@ class PolicyConfig:
         if self.node_norm not in NODE_NORMS:
             raise ValueError(f"policy.node_norm must be one of {NODE_NORMS}, "
                              f"got {self.node_norm!r}")
+        if self.critic_head not in CRITIC_HEADS:
+            raise ValueError(f"policy.critic_head must be one of {CRITIC_HEADS}, "
+                             f"got {self.critic_head!r}")
+        if isinstance(self.gat_layers, bool) or not isinstance(self.gat_layers, int) \
+                or self.gat_layers < 1:
+            raise ValueError(f"policy.gat_layers must be an integer >= 1, "
+                             f"got {self.gat_layers!r}")
+        if not isinstance(self.edge_messages, bool):
+            raise ValueError(f"policy.edge_messages must be true or false, "
+                             f"got {self.edge_messages!r}")
 
 
 class RunningNorm(nn.Module):
@@ -258,24 +282,33 @@ class GATActorCritic(ActorCritic):
         self.obs_norm = RunningNorm((n, node_dim) if self.per_node else node_dim)
         width = config.gat_channels * config.gat_heads
 
-        def conv():
-            return GATConv(node_dim, config.gat_channels, heads=config.gat_heads, edge_dim=2)
+        def conv(in_dim: int) -> GATConv:
+            layer = GATConv(in_dim, config.gat_channels, heads=config.gat_heads, edge_dim=2)
+            if config.edge_messages:
+                layer.edge_msg = nn.Linear(2, width, bias=False)
+            return layer
 
-        self.actor_gat, self.critic_gat = conv(), conv()
-        if self.shared_head:
+        self.actor_gat, self.critic_gat = conv(node_dim), conv(node_dim)
+        if config.gat_layers > 1:  # rounds 2.. (absent in the paper's one-layer GAT)
+            self.actor_gat_more = nn.ModuleList(conv(width) for _ in range(config.gat_layers - 1))
+            self.critic_gat_more = nn.ModuleList(conv(width) for _ in range(config.gat_layers - 1))
+        self.shared_critic = config.critic_head == "shared"
+        if self.shared_head or self.shared_critic:
             # [A, N]: row a averages the corner nodes of actuator a's voxel
             corners = self.graph_info.voxel_corners[self.graph_info.actuator_voxels]
             pick = torch.zeros(num_actuators, n)
             for a, nodes in enumerate(corners.tolist()):
                 pick[a, nodes] = 1.0 / len(nodes)
             self.register_buffer("actuator_nodes", pick, persistent=False)
-            self.actor_body = _mlp(2 * width, config.hidden)
-            self.actor_out = _head(config.hidden[-1], 1, 0.01)
-        else:
-            self.actor_body = _mlp(width, config.hidden)
-            self.actor_out = _head(config.hidden[-1], num_actuators, 0.01)
-        self.critic_body = _mlp(width, config.hidden)
+        readout = 2 * width if self.shared_head else width
+        self.actor_body = _mlp(readout, config.hidden)
+        self.actor_out = _head(config.hidden[-1], 1 if self.shared_head else num_actuators, 0.01)
+        self.critic_body = _mlp(2 * width if self.shared_critic else width, config.hidden)
         self.critic_out = _head(config.hidden[-1], 1, 1.0)
+
+    BODY_FREE = ("actor_gat", "critic_gat", "actor_gat_more", "critic_gat_more", "actor_body",
+                 "critic_body", "critic_out")
+    """modules whose shapes do not depend on the body (those present are copied by MapWeights)"""
 
     def _inputs(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Normalised node features [B, N, F] and the positions [B, N, 2] the edges use."""
@@ -287,44 +320,55 @@ class GATActorCritic(ActorCritic):
             x = x.mean(dim=1, keepdim=True).expand_as(x)
         return x, obs[..., 0:2]
 
-    def _node_embeddings(self, conv: GATConv, x: Tensor, pos: Tensor) -> Tensor:
+    def _layers(self, role: str) -> list[GATConv]:
+        """The GAT layers of the actor or the critic, in order."""
+        return [getattr(self, f"{role}_gat"), *getattr(self, f"{role}_gat_more", ())]
+
+    def _node_embeddings(self, layers, h: Tensor, pos: Tensor) -> Tensor:
         gat = dense_gat if self.config.fast_gat else reference_gat
-        return F.elu(gat(conv, self.graph, x, pos, EDGE_SCALE))
+        for conv in layers:
+            h = F.elu(gat(conv, self.graph, h, pos, EDGE_SCALE))
+        return h
+
+    def _per_actuator(self, h: Tensor) -> Tensor:
+        """Node embeddings [B, N, D] -> [pooled, actuator voxel's corner mean] [B, A, 2D]."""
+        local = self.actuator_nodes @ h
+        return torch.cat([h.mean(dim=1, keepdim=True).expand_as(local), local], dim=-1)
 
     def _actor_readout(self, h: Tensor) -> Tensor:
         """Node embeddings [B, N, D] -> action mean [B, A]."""
-        g = h.mean(dim=1)
         if not self.shared_head:
-            return self.actor_out(self.actor_body(g))
-        local = self.actuator_nodes @ h                                  # [B, A, D]
-        z = torch.cat([g.unsqueeze(1).expand_as(local), local], dim=-1)  # [B, A, 2D]
-        return self.actor_out(self.actor_body(z)).squeeze(-1)
+            return self.actor_out(self.actor_body(h.mean(dim=1)))
+        return self.actor_out(self.actor_body(self._per_actuator(h))).squeeze(-1)
 
     def _critic_readout(self, h: Tensor) -> Tensor:
-        return self.critic_out(self.critic_body(h.mean(dim=1))).squeeze(-1)
+        if not self.shared_critic:
+            return self.critic_out(self.critic_body(h.mean(dim=1))).squeeze(-1)
+        return self.critic_out(self.critic_body(self._per_actuator(h))).squeeze(-1).mean(-1)
 
     def actor(self, obs):
         x, e = self._inputs(obs)
-        return self._actor_readout(self._node_embeddings(self.actor_gat, x, e))
+        return self._actor_readout(self._node_embeddings(self._layers("actor"), x, e))
 
     def critic(self, obs):
         x, e = self._inputs(obs)
-        return self._critic_readout(self._node_embeddings(self.critic_gat, x, e))
+        return self._critic_readout(self._node_embeddings(self._layers("critic"), x, e))
 
     def forward(self, obs):
         x, pos = self._inputs(obs)
-        if self.config.fast_gat:
-            ha, hc = dense_gat_pair(self.actor_gat, self.critic_gat, self.graph, x, pos,
-                                    EDGE_SCALE)
-            ha, hc = F.elu(ha), F.elu(hc)
+        actor, critic = self._layers("actor"), self._layers("critic")
+        if self.config.fast_gat:  # the first layers share their input: one pass for both
+            ha, hc = dense_gat_pair(actor[0], critic[0], self.graph, x, pos, EDGE_SCALE)
+            ha = self._node_embeddings(actor[1:], F.elu(ha), pos)
+            hc = self._node_embeddings(critic[1:], F.elu(hc), pos)
         else:
-            ha = self._node_embeddings(self.actor_gat, x, pos)
-            hc = self._node_embeddings(self.critic_gat, x, pos)
+            ha = self._node_embeddings(actor, x, pos)
+            hc = self._node_embeddings(critic, x, pos)
         return self._actor_readout(ha), self._critic_readout(hc)
 
     @torch.no_grad()
     def attention(self, obs: Tensor) -> Tensor:
-        """Actor attention on each body edge j -> i, mean over heads: [B, E]."""
+        """Actor attention (its first layer) on each body edge j -> i, mean over heads: [B, E]."""
         x, pos = self._inputs(obs)
         _, alpha = dense_gat(self.actor_gat, self.graph, x, pos, EDGE_SCALE,
                              return_attention=True)

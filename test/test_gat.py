@@ -1,3 +1,4 @@
+import pytest
 import torch
 from torch_geometric.nn import GATConv
 
@@ -6,28 +7,55 @@ from codesign_ros.graph import build_graph
 from codesign_ros.morphology import random_body
 
 
-def _case(rng, heads, concat, batch=16):
+def _case(rng, heads, concat, batch=16, edge_messages=False):
     g = build_graph(random_body((5, 5), rng))
     graph = FixedGraph(torch.as_tensor(g.edge_index), g.num_nodes)
     torch.manual_seed(int(rng.integers(1 << 30)))
     conv = GATConv(7, 8, heads=heads, concat=concat, edge_dim=2)
     torch.nn.init.normal_(conv.bias)  # nonzero, so the bias path is checked too
+    if edge_messages:
+        conv.edge_msg = torch.nn.Linear(2, heads * 8, bias=False)
     x = torch.randn(batch, g.num_nodes, 7)
     pos = torch.randn(batch, g.num_nodes, 2)
     return conv, graph, x, pos
 
 
-def test_dense_gat_equals_pyg_gatconv(rng):
+@pytest.mark.parametrize("edge_messages", [False, True])
+def test_dense_gat_equals_pyg_gatconv(rng, edge_messages):
+    # with edge messages the reference is GATConv's own attention weights times each edge's
+    # offset, summed edge by edge
     for heads, concat in [(1, True), (2, True), (3, False)]:
         for scale in (1.0, 10.0):
-            conv, graph, x, pos = _case(rng, heads, concat)
+            conv, graph, x, pos = _case(rng, heads, concat, edge_messages=edge_messages)
             torch.testing.assert_close(dense_gat(conv, graph, x, pos, scale),
                                        reference_gat(conv, graph, x, pos, scale),
                                        atol=2e-5, rtol=1e-5)
 
 
-def test_dense_gat_gradients_equal_pyg_gatconv(rng):
-    conv, graph, x, pos = _case(rng, 2, True)
+def test_edge_messages_add_the_attention_weighted_offsets(rng):
+    conv, graph, x, pos = _case(rng, 2, True, batch=2, edge_messages=True)
+    with_msg = dense_gat(conv, graph, x, pos, 10.0)
+    w = conv.edge_msg.weight.detach().clone()
+    del conv.edge_msg
+    plain, alpha = dense_gat(conv, graph, x, pos, 10.0, return_attention=True)
+    b, i = 1, 3  # one node of one sample, by hand
+    src, dst = graph.edge_index
+    nbrs = src[dst == i]
+    expected = torch.zeros(2, 8)
+    for h in range(2):
+        for j in nbrs.tolist():
+            expected[h] += alpha[b, h, i, j] * (w.view(2, 8, 2)[h] @ (10.0 * (pos[b, j] - pos[b, i])))
+        loop = 10.0 * (pos[b, nbrs].mean(0) - pos[b, i])
+        expected[h] += alpha[b, h, i, i] * (w.view(2, 8, 2)[h] @ loop)
+    torch.testing.assert_close((with_msg - plain)[b, i], expected.reshape(16), atol=1e-5,
+                               rtol=1e-5)
+
+
+@pytest.mark.parametrize("edge_messages", [False, True])
+def test_dense_gat_gradients_equal_pyg_gatconv(rng, edge_messages):
+    # to 1e-5 of each gradient's largest element: with edge messages they reach 1e5, where
+    # float32's rounding alone exceeds a fixed tolerance
+    conv, graph, x, pos = _case(rng, 2, True, edge_messages=edge_messages)
     grads = []
     for fn in (dense_gat, reference_gat):
         conv.zero_grad()
@@ -35,7 +63,7 @@ def test_dense_gat_gradients_equal_pyg_gatconv(rng):
         (fn(conv, graph, xg, pg, 10.0) ** 2).sum().backward()
         grads.append([xg.grad, pg.grad] + [p.grad.clone() for p in conv.parameters()])
     for a, b in zip(*grads):
-        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(a, b, atol=1e-5 * float(b.abs().max()), rtol=1e-4)
 
 
 def test_attention_is_a_distribution_over_each_nodes_neighbours_and_itself(rng):
@@ -47,12 +75,15 @@ def test_attention_is_a_distribution_over_each_nodes_neighbours_and_itself(rng):
     assert torch.all(alpha[..., ~off_graph] > 0)
 
 
-def test_the_fused_actor_critic_path_equals_two_gatconv_calls(rng):
+@pytest.mark.parametrize("keys", [
+    {}, {"gat_layers": 2}, {"edge_messages": True},
+    {"gat_layers": 3, "edge_messages": True, "critic_head": "shared", "actor_head": "shared"}])
+def test_the_fused_actor_critic_path_equals_two_gatconv_calls(rng, keys):
     from codesign_ros.policies import PolicyConfig, make_actor_critic
     body = random_body((5, 5), rng)
-    fast = make_actor_critic("gat-local", body, "Thrower-v0", seed=1)
-    slow = make_actor_critic("gat-local", body, "Thrower-v0", PolicyConfig(fast_gat=False),
-                             seed=1)
+    fast = make_actor_critic("gat-local", body, "Thrower-v0", PolicyConfig(**keys), seed=1)
+    slow = make_actor_critic("gat-local", body, "Thrower-v0",
+                             PolicyConfig(fast_gat=False, **keys), seed=1)
     obs = torch.randn(8, fast.graph.num_nodes, fast.node_dim)
     for a, b in zip(fast(obs), slow(obs)):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)

@@ -70,6 +70,8 @@ CONTROLLERS = {  # method, PolicyConfig keys
     "gat-local/shared+node-norm": ("gat-local", {"actor_head": "shared", "node_norm": "node"}),
     "gat-global/rows": ("gat-global", {}),
     "gat-global/shared": ("gat-global", {"actor_head": "shared"}),
+    "gat-local/rows+edge-msg+2layers+critic-shared": (
+        "gat-local", {"edge_messages": True, "gat_layers": 2, "critic_head": "shared"}),
     "mlp-transfer": ("mlp-transfer", {}),
 }
 
