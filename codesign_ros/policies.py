@@ -321,7 +321,7 @@ class GATActorCritic(ActorCritic):
         return x, obs[..., 0:2]
 
     def _layers(self, role: str) -> list[GATConv]:
-        """The GAT layers of the actor or the critic, in order."""
+        """Return the GAT layers of the actor or the critic, in order."""
         return [getattr(self, f"{role}_gat"), *getattr(self, f"{role}_gat_more", ())]
 
     def _node_embeddings(self, layers, h: Tensor, pos: Tensor) -> Tensor:

@@ -42,11 +42,12 @@ def test_edge_messages_add_the_attention_weighted_offsets(rng):
     src, dst = graph.edge_index
     nbrs = src[dst == i]
     expected = torch.zeros(2, 8)
+    w_h = w.view(2, 8, 2)
     for h in range(2):
         for j in nbrs.tolist():
-            expected[h] += alpha[b, h, i, j] * (w.view(2, 8, 2)[h] @ (10.0 * (pos[b, j] - pos[b, i])))
+            expected[h] += alpha[b, h, i, j] * (w_h[h] @ (10.0 * (pos[b, j] - pos[b, i])))
         loop = 10.0 * (pos[b, nbrs].mean(0) - pos[b, i])
-        expected[h] += alpha[b, h, i, i] * (w.view(2, 8, 2)[h] @ loop)
+        expected[h] += alpha[b, h, i, i] * (w_h[h] @ loop)
     torch.testing.assert_close((with_msg - plain)[b, i], expected.reshape(16), atol=1e-5,
                                rtol=1e-5)
 
