@@ -14,6 +14,7 @@ The run's state is one ``CoDesign`` object. Training is a pure function of a ``J
 run in this process or on distributed workers, in any order. Files in the output folder:
 
     config.json         the resolved RunConfig
+    run.json, lease.key the run's identity (a random run id) and its lease secret (leases.py)
     checkpoint.json     the state, written atomically after every generation
     generations.jsonl   one line per finished generation (best, mean, every robot)
     robots/<id>.json    each trained robot: body, parent, fitness, learning curve
@@ -36,6 +37,7 @@ from . import weights
 from .config import ConfigError, RunConfig, config_from_dict
 from .fsutil import atomic_write_bytes, atomic_write_json
 from .inheritance import map_weights
+from .leases import LeaseKey
 from .morphology import body_from_hash, body_hash, mutate, random_body
 from .policies import PolicyConfig, make_actor_critic
 from .ppo import PPOConfig, TrainResult, derive_seed, evaluation_seed, train_ppo
@@ -47,7 +49,7 @@ CHECKPOINT_VERSION = 1
 # evaluation that earned its fitness (the weights are the snapshot of that evaluation).
 REPLAY_KEYS = ("fitness", "eval_update", "eval_seed", "action_mode", "torch_threads")
 _TAG_INIT, _TAG_BREED, _TAG_TRAIN, _TAG_WEIGHTS = 11, 12, 13, 14
-JOB_SCHEMA, RESULT_SCHEMA = "codesign_ros/job/1", "codesign_ros/result_meta/1"
+JOB_SCHEMA, RESULT_SCHEMA = "codesign_ros/job/2", "codesign_ros/result_meta/2"
 
 
 def robot_seed(run_seed: int, robot_id: int) -> int:
@@ -109,14 +111,19 @@ class Job:
                    policy=dataclasses.asdict(config.policy), init_weights=init_weights,
                    init_seed=init_seed(config.seed, robot_id))
 
-    def to_json(self, lease_timeout_s: float) -> dict:
-        """Return the job.schema.json payload (the weights themselves are not in it)."""
+    def to_json(self, lease_timeout_s: float, run_id: str, lease_token: str) -> dict:
+        """Return the job.schema.json payload (the weights themselves are not in it).
+
+        ``run_id`` and ``lease_token`` name the run and the lease it is handed out under; the
+        worker returns both with its heartbeats and its result.
+        """
         sha = None if self.init_weights is None else weights.data_sha256(self.init_weights)
         return {"schema": JOB_SCHEMA, "job_id": self.job_id, "robot_id": self.robot_id,
                 "task": self.task, "method": self.method, "body": self.body,
                 "seed": self.seed, "init_seed": self.init_seed,
                 "ppo": dataclasses.asdict(self.ppo), "policy": self.policy,
-                "init_sha256": sha, "lease_timeout_s": float(lease_timeout_s)}
+                "init_sha256": sha, "lease_timeout_s": float(lease_timeout_s),
+                "run_id": run_id, "lease_token": lease_token}
 
     @classmethod
     def from_json(cls, payload: dict, init_weights: bytes | None = None) -> Job:
@@ -147,6 +154,8 @@ class JobResult:
     wall_time: float
     weights: bytes
     worker: str = "local"          # who trained it
+    run_id: str = ""               # on the wire: the run and lease it was trained under
+    lease_token: str = ""
 
     def to_blob(self, method: str) -> bytes:
         model = weights.from_bytes(self.weights)
@@ -157,7 +166,8 @@ class JobResult:
             "robot_id": self.robot_id, "method": method, "fitness": repr(self.fitness),
             "initial_return": repr(self.initial_return), "curve": json.dumps(self.curve),
             "env_steps": self.env_steps, "sim_steps": self.sim_steps,
-            "wall_time": repr(self.wall_time), "worker": self.worker})
+            "wall_time": repr(self.wall_time), "worker": self.worker, "run_id": self.run_id,
+            "lease_token": self.lease_token})
 
     @classmethod
     def from_blob(cls, blob: bytes, max_bytes: int) -> JobResult:
@@ -169,7 +179,8 @@ class JobResult:
                        initial_return=float(meta["initial_return"]),
                        curve=json.loads(meta["curve"]), env_steps=int(meta["env_steps"]),
                        sim_steps=int(meta["sim_steps"]), wall_time=float(meta["wall_time"]),
-                       weights=blob, worker=meta["worker"])
+                       weights=blob, worker=meta["worker"], run_id=meta["run_id"],
+                       lease_token=meta["lease_token"])
         except (ValueError, TypeError) as exc:
             raise WireError(f"result_meta: {exc}") from exc
 
@@ -225,6 +236,7 @@ class CoDesign:
         self.reports: list[dict] = []
         self.finished = False
         self.resumed = False
+        self.key: LeaseKey | None = None   # the run's identity, once its folder exists
 
     # ---- creation and persistence -----------------------------------------------------------
     @classmethod
@@ -239,10 +251,12 @@ class CoDesign:
                 raise ConfigError(
                     f"{out} holds a run with another configuration; use a new --out folder "
                     "or the same configuration to resume it")
+            state.key = LeaseKey.for_run(out)
             return state
         out.mkdir(parents=True, exist_ok=True)
         state = cls(config, out)
         atomic_write_json(out / "config.json", config.to_dict())
+        state.key = LeaseKey.for_run(out)
         state._start()
         state.save()
         return state
@@ -330,7 +344,8 @@ class CoDesign:
             "robot_id": robot_id, "generation": generation, "fitness": repr(robot.fitness),
             "parent": "" if robot.parent is None else robot.parent, "run_seed": cfg.seed,
             "eval_seed": evaluation_seed(robot_seed(cfg.seed, robot_id)),
-            "action_mode": cfg.ppo.action_mode, "run_dir": str(self.out.resolve())})
+            "action_mode": cfg.ppo.action_mode, "run_dir": str(self.out.resolve()),
+            "run_id": self.key.run_id if self.key is not None else ""})
 
     def saved_result(self, robot: Robot) -> dict | None:
         """Return the result file of a robot trained before a restart, if complete."""

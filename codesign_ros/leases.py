@@ -1,13 +1,82 @@
-"""Pull-based job leasing (no ROS): who trains which robot, until when.
+"""Pull-based job leasing (no ROS): who trains which robot, until when, and with what right.
 
-A job is leased to one worker with a deadline; the worker's heartbeats move the deadline; an
-expired lease puts the job back in the queue. Completion is idempotent by job id: the first
-result counts, a duplicate or a late one after a re-lease is reported as such and ignored.
+A job is leased to one worker with a deadline and a fresh lease token; the worker's heartbeats,
+which carry the token, move the deadline; an expired lease puts the job back in the queue. A
+lease nobody claims with a heartbeat soon after it was handed out (``claim_timeout``; the
+answer went to another run's worker, or the worker died at once) expires early. Completion is
+idempotent by job id: the first result counts, a duplicate or a late one after a re-lease is
+reported as such and ignored.
+
+Tokens are ``<nonce>.<HMAC(run secret, run id / job id / nonce)>``: the manager verifies a token
+without remembering it, so after a restart it still recognises the leases its previous life
+handed out (a worker's heartbeat then re-claims its job instead of the job being trained twice),
+and a node that never held a lease of this run cannot make one up. The secret stays in the run
+folder (``lease.key``); it never crosses the wire.
 """
 from __future__ import annotations
 
+import hashlib
+import hmac
+import json
+import os
+import secrets
 import time
+import uuid
 from dataclasses import dataclass
+from pathlib import Path
+
+from .fsutil import atomic_write_bytes, atomic_write_json
+
+RUN_FILE, KEY_FILE = "run.json", "lease.key"
+
+
+class LeaseKey:
+    """A run's identity (public ``run_id``) and its secret, which mints and checks tokens."""
+
+    def __init__(self, run_id: str, secret: bytes):
+        self.run_id = run_id
+        self._secret = secret
+
+    @classmethod
+    def random(cls) -> LeaseKey:
+        return cls(uuid.uuid4().hex, secrets.token_bytes(32))
+
+    @classmethod
+    def for_run(cls, out_dir) -> LeaseKey:
+        """Load the identity of the run in ``out_dir``, making it the first time.
+
+        ``run.json`` holds the run id; ``lease.key`` (mode 0600) the secret.
+        """
+        out = Path(out_dir)
+        run_file, key_file = out / RUN_FILE, out / KEY_FILE
+        if run_file.exists() and key_file.exists():
+            try:
+                run_id = json.loads(run_file.read_text())["run_id"]
+                secret = bytes.fromhex(key_file.read_text().strip())
+            except (ValueError, KeyError, TypeError) as exc:
+                raise ValueError(f"{out}: unreadable run identity ({exc}); remove {RUN_FILE} "
+                                 f"and {KEY_FILE} to give the run a new one") from exc
+            return cls(run_id, secret)
+        key = cls.random()
+        atomic_write_bytes(key_file, key._secret.hex().encode() + b"\n")
+        os.chmod(key_file, 0o600)
+        atomic_write_json(run_file, {"run_id": key.run_id})
+        return key
+
+    def _mac(self, job_id: str, nonce: str) -> str:
+        text = f"{self.run_id}/{job_id}/{nonce}".encode()
+        return hmac.new(self._secret, text, hashlib.sha256).hexdigest()[:32]
+
+    def mint(self, job_id: str) -> str:
+        nonce = secrets.token_hex(8)
+        return f"{nonce}.{self._mac(job_id, nonce)}"
+
+    def verify(self, job_id: str, token) -> bool:
+        """Return whether ``token`` is one this run's manager handed out for ``job_id``."""
+        if not isinstance(token, str) or token.count(".") != 1:
+            return False
+        nonce, mac = token.split(".")
+        return hmac.compare_digest(mac, self._mac(job_id, nonce))
 
 
 @dataclass
@@ -16,14 +85,19 @@ class Lease:
     worker: str
     deadline: float
     attempts: int
+    token: str
+    claimed: bool = False
 
 
 class LeaseBook:
-    def __init__(self, lease_timeout: float, clock=time.monotonic):
+    def __init__(self, lease_timeout: float, clock=time.monotonic, key: LeaseKey | None = None,
+                 claim_timeout: float = 15.0):
         if lease_timeout <= 0:
             raise ValueError("lease_timeout must be > 0")
         self.timeout = float(lease_timeout)
+        self.claim_timeout = min(float(claim_timeout), self.timeout)
         self.clock = clock
+        self.key = key or LeaseKey.random()
         self.queue: list[str] = []          # jobs waiting for a worker, in order
         self.leases: dict[str, Lease] = {}  # jobs being trained
         self.done: set[str] = set()
@@ -33,41 +107,58 @@ class LeaseBook:
         if job_id not in self.done and job_id not in self.leases and job_id not in self.queue:
             self.queue.append(job_id)
 
-    def lease(self, worker: str) -> Lease | None:
-        """Return the next queued job for ``worker``, or None (call expire() first to requeue)."""
+    def lease(self, worker: str = "?") -> Lease | None:
+        """Return the next queued job with a fresh token, or None (call expire() first)."""
         if not self.queue:
             return None
         job_id = self.queue.pop(0)
         self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
-        lease = Lease(job_id, worker, self.clock() + self.timeout, self._attempts[job_id])
+        lease = Lease(job_id, worker, self.clock() + self.claim_timeout, self._attempts[job_id],
+                      self.key.mint(job_id))
         self.leases[job_id] = lease
         return lease
 
-    def heartbeat(self, job_id: str, worker: str) -> bool:
+    def heartbeat(self, job_id: str, token: str, worker: str = "?") -> bool:
+        """Move the deadline of the lease ``token`` holds; False if it holds none.
+
+        A valid token of a job that waits in the queue (its lease was handed out before a
+        restart, or expired while the worker was slow) claims the job back.
+        """
         lease = self.leases.get(job_id)
-        if lease is None or lease.worker != worker:
+        if lease is None and job_id in self.queue and self.key.verify(job_id, token):
+            self.queue.remove(job_id)
+            lease = self.leases[job_id] = Lease(job_id, worker, 0.0,
+                                                self._attempts.get(job_id, 0), token)
+        if lease is None or lease.token != token:
             return False
+        lease.worker, lease.claimed = worker, True
         lease.deadline = self.clock() + self.timeout
         return True
 
-    def release(self, job_id: str, worker: str) -> bool:
-        """Give a worker's lease back (shutdown): the job returns to the front of the queue."""
+    def release(self, job_id: str, token: str) -> bool:
+        """Give a lease back (shutdown): the job returns to the front of the queue."""
         lease = self.leases.get(job_id)
-        if lease is None or lease.worker != worker:
+        if lease is None or lease.token != token:
             return False
         del self.leases[job_id]
         self.queue.insert(0, job_id)
         return True
 
-    def complete(self, job_id: str) -> str:
-        """Return 'accepted' for a job's first result to arrive, else 'duplicate' or 'unknown'."""
+    def complete(self, job_id: str, token: str) -> str:
+        """Return 'accepted' for a job's first result to arrive, else why it is not.
+
+        'forged' (the token was never handed out for this job by this run), 'duplicate' or
+        'unknown'. A late result of an expired lease still counts, once.
+        """
+        if not self.key.verify(job_id, token):
+            return "forged"
         if job_id in self.done:
             return "duplicate"
         if job_id not in self.leases and job_id not in self.queue:
             return "unknown"
         self.leases.pop(job_id, None)
         if job_id in self.queue:
-            self.queue.remove(job_id)  # a late result of an expired lease still counts once
+            self.queue.remove(job_id)
         self.done.add(job_id)
         return "accepted"
 

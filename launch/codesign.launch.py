@@ -5,9 +5,10 @@
 
 Arguments: workers (default 2), task, method, config, seed, output_dir, bridge (true: start a
 simulator_bridge that plays each generation's best robot), remote_sim (true: the workers
-simulate in that bridge instead of in their own process). A run is finite: when the manager
-exits (the run finished, or a bad parameter), the launch shuts down the workers and the bridge
-and returns.
+simulate in that bridge instead of in their own process), namespace (every node's, e.g. exp1:
+two systems in their own namespaces do not see each other on one ROS domain). A run is finite:
+when the manager exits (the run finished, or a bad parameter), the launch shuts down the
+workers and the bridge and returns.
 """
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
@@ -26,6 +27,7 @@ ARGUMENTS = {
     "output_dir": ("runs/ros", "run folder; an existing run there resumes"),
     "bridge": ("true", "start a simulator_bridge named 'bridge'"),
     "remote_sim": ("false", "workers simulate in the bridge instead of in-process"),
+    "namespace": ("", "namespace of every node (empty: the default, /)"),
 }
 
 
@@ -41,7 +43,9 @@ def _nodes(context):
     remote = arg("remote_sim").lower() in ("true", "1", "yes")
     if remote and not with_bridge:
         raise RuntimeError("remote_sim:=true needs bridge:=true")
+    ns = arg("namespace")
     manager = Node(package="codesign_ros", executable="evolution_manager", output="screen",
+                   namespace=ns,
                    parameters=[{"task": arg("task"), "method": arg("method"),
                                 "config": arg("config"), "seed": int(arg("seed")),
                                 "output_dir": arg("output_dir")}])
@@ -50,12 +54,12 @@ def _nodes(context):
         on_exit=[EmitEvent(event=Shutdown(reason="the evolution manager exited"))]))]
     for i in range(workers):
         nodes.append(Node(package="codesign_ros", executable="trainer_worker",
-                          name=f"trainer_worker_{i + 1}", output="screen",
+                          name=f"trainer_worker_{i + 1}", output="screen", namespace=ns,
                           parameters=[{"worker_name": f"worker{i + 1}",
                                        "simulator_bridges": "bridge" if remote else ""}]))
     if with_bridge:
         nodes.append(Node(package="codesign_ros", executable="simulator_bridge", output="screen",
-                          parameters=[{"bridge_name": "bridge"}]))
+                          namespace=ns, parameters=[{"bridge_name": "bridge"}]))
     return nodes
 
 

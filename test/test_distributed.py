@@ -76,6 +76,7 @@ def test_malformed_messages_are_dropped_and_the_run_completes(system, tmp_path):
     from std_msgs.msg import String, UInt8MultiArray
 
     from codesign_ros import weights
+    from codesign_ros.leases import LeaseKey
     from codesign_ros.morphology import random_body
     from codesign_ros.nodes.common import PROGRESS, RELIABLE, RESULTS
     from codesign_ros.policies import make_actor_critic
@@ -105,7 +106,7 @@ def test_malformed_messages_are_dropped_and_the_run_completes(system, tmp_path):
             st.text(max_size=200),
             st.dictionaries(st.text(max_size=10), st.integers() | st.text(max_size=10)).map(
                 json.dumps),
-            st.fixed_dictionaries({"schema": st.just("codesign_ros/heartbeat/1"),
+            st.fixed_dictionaries({"schema": st.just("codesign_ros/heartbeat/2"),
                                    "worker": st.text(max_size=5), "job_id": st.text(max_size=5),
                                    "state": st.text(max_size=8)}).map(json.dumps)))
         def fuzz(blob, text):
@@ -114,13 +115,23 @@ def test_malformed_messages_are_dropped_and_the_run_completes(system, tmp_path):
 
         fuzz()
         # crafted: real weights without result metadata; a well-formed result for a job that
-        # does not exist; the same with one data byte flipped; a blob over the size limit
+        # does not exist (with a token of this run's, as only its manager can mint: the key is
+        # in the run folder); the same with one data byte flipped; a blob over the size limit;
+        # results for a real job from another run and from a node that never held its lease
         model = make_actor_critic("mlp", random_body((4, 4), np.random.default_rng(0)),
                                   "Thrower-v0", seed=0)
         send_blob(weights.to_bytes(model, {}))
-        meta = {"schema": "codesign_ros/result_meta/1", "job_id": "no-such-job",
+        key = LeaseKey.for_run(out)
+        meta = {"schema": "codesign_ros/result_meta/2", "job_id": "no-such-job",
                 "robot_id": 3, "method": "mlp", "fitness": "1.0", "initial_return": "0.0",
-                "curve": "[]", "env_steps": 0, "sim_steps": 0, "wall_time": "0", "worker": "x"}
+                "curve": "[]", "env_steps": 0, "sim_steps": 0, "wall_time": "0", "worker": "x",
+                "run_id": key.run_id, "lease_token": key.mint("no-such-job")}
+        stranger = LeaseKey.random()
+        send_blob(weights.to_bytes(model, {**meta, "job_id": "0-0", "robot_id": 0,
+                                           "run_id": stranger.run_id,
+                                           "lease_token": stranger.mint("0-0")}))
+        send_blob(weights.to_bytes(model, {**meta, "job_id": "0-0", "robot_id": 0,
+                                           "lease_token": stranger.mint("0-0")}))
         forged = bytearray(weights.to_bytes(model, meta))
         send_blob(bytes(forged))
         forged[-1] ^= 0xFF
@@ -136,7 +147,9 @@ def test_malformed_messages_are_dropped_and_the_run_completes(system, tmp_path):
     log = system.log("manager")
     for expected in ("dropped a result", "dropped a progress message", "sha256 mismatch",
                      "exceeds the limit", "schema violation", "result_meta",
-                     "ignored a unknown result for job no-such-job"):
+                     "ignored a unknown result for job no-such-job",
+                     "dropped a result for job 0-0 from x: it belongs to another run",
+                     "dropped a result for job 0-0 from x: its sender never held a lease"):
         assert expected in log, expected
     assert "Traceback" not in log
     lines = (out / "generations.jsonl").read_text().splitlines()
@@ -207,3 +220,56 @@ def test_a_manager_without_workers_says_so_and_a_late_worker_finishes_the_run(
     assert final["finished"] and all(r["fitness"] is not None for r in final["robots"])
     best = json.loads((tmp_path / "run" / "best.json").read_text())
     assert seen["best"][-1]["robot_id"] == best["id"]
+
+
+def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference, tmp_path):
+    # A (seed 0) and B (seed 1: another run) share one domain, one namespace and two workers;
+    # C (seed 0 again, its own folder) runs in the namespace /exp1 with its own worker. A
+    # stranger replays every result it hears. Each run ends with its own single-process result.
+    import rclpy
+    from std_msgs.msg import UInt8MultiArray
+
+    from codesign_ros.evolution import run_codesign
+    from codesign_ros.nodes.common import RELIABLE, RESULTS
+
+    ref_b = tmp_path / "reference-seed1"
+    run_codesign(load_config(SMOKE, seed=1), ref_b)
+    runs = {"A": (0, ()), "B": (1, ()), "C": (0, ("__ns:=/exp1",))}
+    for name, (seed, remaps) in runs.items():
+        system.start(f"manager{name}", "evolution_manager", f"config:={SMOKE}", f"seed:={seed}",
+                     f"output_dir:={tmp_path / name}", "lease_timeout_s:=5.0", "rerun:=off",
+                     remaps=remaps)
+    system.start("w1", "trainer_worker", "worker_name:=w1")
+    system.start("w2", "trainer_worker", "worker_name:=w2")
+    system.start("w3", "trainer_worker", "worker_name:=w3", remaps=("__ns:=/exp1",))
+    replay = ros_here.create_publisher(UInt8MultiArray, RESULTS, RELIABLE)
+    heard = set()
+
+    def again(msg):  # the probe hears its own replays too: each result is replayed once
+        data = bytes(msg.data)
+        if data not in heard:
+            heard.add(data)
+            replay.publish(msg)
+
+    ros_here.create_subscription(UInt8MultiArray, RESULTS, again, RELIABLE)
+    managers = [system.procs[f"manager{n}"] for n in runs]
+    deadline = time.time() + 400
+    while any(m.poll() is None for m in managers):
+        assert time.time() < deadline, "\n".join(system.log(f"manager{n}")[-2000:] for n in runs)
+        rclpy.spin_once(ros_here, timeout_sec=0.1)
+    for name in runs:
+        assert system.procs[f"manager{name}"].wait() == 0, system.log(f"manager{name}")
+    want = {"A": smoke_reference, "B": ref_b, "C": smoke_reference}
+    for name, ref in want.items():
+        assert (tmp_path / name / "generations.jsonl").read_text() == \
+            (ref / "generations.jsonl").read_text(), name
+        trained = sorted(int(p.stem) for p in (tmp_path / name / "robots").glob("*.json"))
+        assert trained == list(range(load_config(SMOKE).budget)), name
+    workers = {n: {json.loads(p.read_text())["worker"]
+                   for p in (tmp_path / n / "robots").glob("*.json")} for n in runs}
+    assert workers["A"] | workers["B"] <= {"w1", "w2"} and workers["C"] == {"w3"}
+    assert len(heard) >= 2 * load_config(SMOKE).budget  # A's and B's results (C's are in /exp1)
+    logs = system.log("managerA") + system.log("managerB")
+    assert "it belongs to another run" in logs and "ignored a duplicate result" in logs
+    assert "dropped heartbeats of another run" in logs
+    assert "another run" not in system.log("managerC")

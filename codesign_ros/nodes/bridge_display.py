@@ -27,7 +27,8 @@ class LiveDisplay:
 
     def __init__(self, node, name: str):
         self.name = name
-        self.topics = {leaf: sim_topic(name, leaf) for leaf in SHOWN_TYPES}
+        # resolved (namespace included), as recordings name them
+        self.topics = {leaf: node.resolve_topic_name(sim_topic(name, leaf)) for leaf in SHOWN_TYPES}
         self.pubs = {leaf: node.create_publisher(cls, self.topics[leaf], 10)
                      for leaf, cls in SHOWN_TYPES.items()}
         self.markers = SceneMarkers()

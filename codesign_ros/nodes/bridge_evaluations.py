@@ -32,19 +32,29 @@ class Evaluation:
 
 
 class EvaluationPlayer:
-    """Robots waiting to be played (the 8 latest), and the one playing."""
+    """Robots waiting to be played (the ``max_waiting`` latest), and the one playing."""
 
     def __init__(self, bridge: str, eval_seed: int, display: LiveDisplay,
                  recordings: EvaluationRecordings | None, report: Callable[[dict], None],
-                 log: Callable[[str, str], None]):
+                 log: Callable[[str, str], None], max_waiting: int = 8):
         self.bridge, self.eval_seed = bridge, int(eval_seed)
         self.display, self.recordings, self.report, self.log = display, recordings, report, log
-        self.waiting: deque[tuple[bytes, dict]] = deque(maxlen=8)
+        self.waiting: deque[tuple[bytes, dict]] = deque()
+        self.max_waiting = int(max_waiting)
         self.current: Evaluation | None = None
+        self.served_run: str | None = None   # the run id of the manager this bridge serves
 
     def add(self, blob: bytes, meta: dict) -> None:
-        """Queue a robot (weights already checked); it starts at once if nothing plays."""
+        """Queue a robot (weights already checked); it starts at once if nothing plays.
+
+        Beyond ``max_waiting`` robots the oldest waiting one is dropped, and the log says so.
+        """
         self.waiting.append((blob, meta))
+        if len(self.waiting) > self.max_waiting:
+            _, old = self.waiting.popleft()
+            self.log("warning", f"evaluation queue full ({self.max_waiting} waiting): dropped "
+                                f"robot {old.get('robot_id')} of generation "
+                                f"{old.get('generation')}")
         if self.current is None:
             self._next()
 
@@ -63,7 +73,8 @@ class EvaluationPlayer:
                 self.log("error", f"cannot evaluate robot {meta.get('robot_id')}: {exc}")
         if self.current is not None and self.recordings is not None:
             ev = self.current
-            ev.recorder = self.recordings.start(ev.meta, ev.episode.seed, ev.model.obs_kind)
+            ev.recorder = self.recordings.start(ev.meta, ev.episode.seed, ev.model.obs_kind,
+                                                self.served_run)
 
     def step(self) -> bool:
         """Play one step of the current robot; return whether a robot is still playing."""

@@ -3,10 +3,16 @@
 ``gen0003-robot0017.mcap`` holds each step's shown messages (bridge_display) at log time =
 simulated time, and the robot's run metadata in the file's metadata record. A recording that
 fails is logged and dropped; the evaluation goes on without it.
+
+Files go to the configured ``record_dir``, else to the run folder of the run this bridge serves
+(the run id of the manager in its namespace): a robot's header names its run folder and run id,
+and the folder is used only when both are that run's. Anything else goes to ./recordings, so no
+node on the domain can make the bridge write into an arbitrary folder.
 """
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -25,16 +31,22 @@ class EvaluationRecordings:
                  log: Callable[[str, str], None]):
         self.bridge, self.record_dir, self.topics, self.log = bridge, record_dir, topics, log
 
-    def folder(self, meta: dict) -> Path:
-        """Return record_dir, else the run folder's recordings/ if here, else ./recordings."""
+    def folder(self, meta: dict, served_run: str | None = None) -> Path:
+        """Return record_dir, else the served run's folder's recordings/, else ./recordings."""
         if self.record_dir is not None:
             return self.record_dir
-        run_dir = Path(meta.get("run_dir") or "recordings-nowhere")
-        if meta.get("run_dir") and (run_dir / "config.json").is_file():
+        if not meta.get("run_dir"):
+            return Path("recordings")
+        run_dir = Path(meta["run_dir"])
+        if served_run and meta.get("run_id") == served_run and _run_id(run_dir) == served_run:
             return run_dir / "recordings"  # the manager's run folder, on this machine
+        self.log("warning", f"not recording robot {meta.get('robot_id')} into {run_dir}: it is "
+                            "not the folder of the run this bridge serves "
+                            f"({served_run or 'none seen yet'}); recording to ./recordings")
         return Path("recordings")
 
-    def start(self, meta: dict, seed: int, obs_kind: str) -> RolloutRecorder | None:
+    def start(self, meta: dict, seed: int, obs_kind: str,
+              served_run: str | None = None) -> RolloutRecorder | None:
         """Open a recorder on a fresh file; None (an error logged) if none can be made."""
         robot_id, generation = int_or_none(meta.get("robot_id")), int_or_none(
             meta.get("generation"))
@@ -43,7 +55,7 @@ class EvaluationRecordings:
         metadata = {k: str(meta.get(k, "")) for k in META_KEYS}
         metadata.update(seed=str(seed), bridge=self.bridge, obs_kind=obs_kind,
                         sim_dt_s=repr(SIM_DT))
-        path, folder = None, self.folder(meta)
+        path, folder = None, self.folder(meta, served_run)
         try:
             folder.mkdir(parents=True, exist_ok=True)
             path = claim(folder, stem)
@@ -96,6 +108,14 @@ def claim(folder: Path, stem: str) -> Path:
             continue
         return path
     raise OSError(f"{folder}: {stem}.mcap and 9998 numbered variants all exist")
+
+
+def _run_id(run_dir: Path) -> str | None:
+    """Return the run id in ``run_dir``/run.json, or None."""
+    try:
+        return json.loads((run_dir / "run.json").read_text()).get("run_id")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def int_or_none(value):

@@ -9,22 +9,24 @@ import rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-GET_JOB = "/codesign/get_job"            # std_srvs/Trigger -> job JSON (job.schema.json)
-JOB_WEIGHTS = "/codesign/job_weights"    # std_msgs/UInt8MultiArray, inherited initial weights
-RESULTS = "/codesign/results"            # std_msgs/UInt8MultiArray, trained weights + metadata
-PROGRESS = "/codesign/progress"          # std_msgs/String, heartbeat.schema.json
-GENERATIONS = "/codesign/generations"    # std_msgs/String, generation_report.schema.json
-STATUS = "/codesign/status"              # std_msgs/String, manager status JSON
-BEST_ROBOT = "/codesign/best_robot"      # std_msgs/UInt8MultiArray, best robot's weights (latched)
-BEST = "/codesign/best"                  # std_msgs/String, best.schema.json (latched)
-POPULATION = "/codesign/population"      # std_msgs/String, population.schema.json (latched)
-NEWBORNS = "/codesign/newborns"          # std_msgs/String, newborn.schema.json
-EVALUATIONS = "/codesign/evaluations"    # std_msgs/String, evaluation.schema.json
+# Relative names: in the default namespace they are /codesign/...; `--ros-args -r __ns:=/exp1`
+# on every node of a system moves all of it to /exp1/codesign/..., apart from other systems.
+GET_JOB = "codesign/get_job"            # std_srvs/Trigger -> job JSON (job.schema.json)
+JOB_WEIGHTS = "codesign/job_weights"    # std_msgs/UInt8MultiArray, inherited initial weights
+RESULTS = "codesign/results"            # std_msgs/UInt8MultiArray, trained weights + metadata
+PROGRESS = "codesign/progress"          # std_msgs/String, heartbeat.schema.json
+GENERATIONS = "codesign/generations"    # std_msgs/String, generation_report.schema.json
+STATUS = "codesign/status"              # std_msgs/String, manager status JSON
+BEST_ROBOT = "codesign/best_robot"      # std_msgs/UInt8MultiArray, best robot's weights (latched)
+BEST = "codesign/best"                  # std_msgs/String, best.schema.json (latched)
+POPULATION = "codesign/population"      # std_msgs/String, population.schema.json (latched)
+NEWBORNS = "codesign/newborns"          # std_msgs/String, newborn.schema.json
+EVALUATIONS = "codesign/evaluations"    # std_msgs/String, evaluation.schema.json
 
 
 def sim_topic(bridge: str, leaf: str) -> str:
-    """Topics of the simulator bridge called ``bridge``: /codesign/sim/<bridge>/<leaf>."""
-    return f"/codesign/sim/{bridge}/{leaf}"
+    """Topics of the simulator bridge called ``bridge``: codesign/sim/<bridge>/<leaf>."""
+    return f"codesign/sim/{bridge}/{leaf}"
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)

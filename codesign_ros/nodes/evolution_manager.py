@@ -3,9 +3,14 @@
     ros2 run codesign_ros evolution_manager --ros-args -p task:=Thrower-v0 -p method:=gat-local \
         -p config:=/path/quick.yaml -p output_dir:=runs/ros
 
-Workers call /codesign/get_job (std_srvs/Trigger; the answer's message is a job JSON), read the
-inherited weights from /codesign/job_weights, send heartbeats on /codesign/progress and the
-trained weights on /codesign/results. Restarted on the same output_dir, the manager resumes.
+Workers call codesign/get_job (std_srvs/Trigger; the answer's message is a job JSON), read the
+inherited weights from codesign/job_weights, send heartbeats on codesign/progress and the
+trained weights on codesign/results. Restarted on the same output_dir, the manager resumes.
+
+Every job carries the run's id and a fresh lease token (leases.py); heartbeats and results must
+carry both, and the manager drops, with the reason in its log, any that belong to another run
+or to a node that never held the lease: two runs on one domain do not mix. Names are relative,
+so ``--ros-args -r __ns:=/exp1`` moves a whole system into its own namespace.
 """
 from __future__ import annotations
 
@@ -17,7 +22,7 @@ from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
 from ..config import ConfigError, load_config
-from ..evolution import CoDesign, JobResult
+from ..evolution import CoDesign, Job, JobResult
 from ..leases import LeaseBook
 from ..policies import METHODS
 from ..viz import RunViz, parse_mode
@@ -81,8 +86,9 @@ class EvolutionManager(Node):
             self.get_logger().info(f"resumed {p['output_dir']}: generation {self.run.generation}, "
                                    f"{self.run.robots_trained} robots trained ({recovered} "
                                    "recovered from result files)")
-        self.book = LeaseBook(float(p["lease_timeout_s"]))
-        self.jobs: dict[str, tuple[str, bytes | None]] = {}   # job_id -> (job JSON, init blob)
+        self.key = self.run.key
+        self.book = LeaseBook(float(p["lease_timeout_s"]), key=self.key)
+        self.jobs: dict[str, Job] = {}   # job_id -> the job, made once
         self.last_lease = time.monotonic()
         self.pub_weights = self.create_publisher(UInt8MultiArray, JOB_WEIGHTS, LATCHED)
         self.pub_gen = self.create_publisher(String, GENERATIONS, LATCHED)
@@ -99,8 +105,9 @@ class EvolutionManager(Node):
         for report in self.run.reports:
             self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
         self._advance()
-        self.get_logger().info(f"co-design {cfg.task} / {cfg.method}, seed {cfg.seed}: "
-                               f"{cfg.budget} robots, waiting for trainer workers")
+        self.get_logger().info(f"co-design {cfg.task} / {cfg.method}, seed {cfg.seed}, run "
+                               f"{self.key.run_id}: {cfg.budget} robots, waiting for trainer "
+                               "workers")
 
     # ---- the run -----------------------------------------------------------------------------
     def _advance(self) -> None:
@@ -134,12 +141,10 @@ class EvolutionManager(Node):
             if self.exit_when_done:
                 self.finished = True
 
-    def _job(self, job_id: str) -> tuple[str, bytes | None]:
+    def _job(self, job_id: str) -> Job:
         if job_id not in self.jobs:
             robot = next(r for r in self.run.newborns() if r.job_id == job_id)
-            job = self.run.make_job(robot)
-            self.jobs[job_id] = (encode_json("job", job.to_json(self.book.timeout)),
-                                 job.init_weights)
+            self.jobs[job_id] = self.run.make_job(robot)
         return self.jobs[job_id]
 
     def _publish_population(self) -> None:
@@ -173,22 +178,24 @@ class EvolutionManager(Node):
     # ---- callbacks ---------------------------------------------------------------------------
     def on_get_job(self, request, response):
         self._expire()
-        lease = self.book.lease("?")
+        lease = self.book.lease()
         if lease is None:
             response.success = False
             response.message = ("run finished" if self.run.finished else
                                 "no job free: all robots of this generation are leased")
             return response
         try:
-            text, blob = self._job(lease.job_id)
+            job = self._job(lease.job_id)
+            text = encode_json("job", job.to_json(self.book.timeout, self.key.run_id,
+                                                  lease.token))
         except Exception as exc:  # noqa: BLE001 - e.g. a parent's weight file gone bad
-            self.book.release(lease.job_id, "?")
+            self.book.release(lease.job_id, lease.token)
             self.get_logger().error(f"cannot prepare job {lease.job_id}: {exc!r}")
             response.success, response.message = False, f"job {lease.job_id} not ready: {exc}"
             return response
-        if blob is not None:
+        if job.init_weights is not None:
             msg = UInt8MultiArray()
-            msg.data = blob
+            msg.data = job.init_weights
             self.pub_weights.publish(msg)
         self.last_lease = time.monotonic()
         self.get_logger().info(f"leased job {lease.job_id} (attempt {lease.attempts})")
@@ -201,21 +208,37 @@ class EvolutionManager(Node):
         except WireError as exc:
             self.get_logger().error(f"dropped a progress message: {exc}")
             return
-        if beat["state"] == "released":
-            if self.book.release(beat["job_id"], beat["worker"]) or \
-                    self.book.release(beat["job_id"], "?"):
-                self.get_logger().info(f"{beat['worker']} gave job {beat['job_id']} back")
+        if beat["run_id"] != self.key.run_id:  # another run's worker on this domain
+            self.get_logger().warning(
+                f"dropped heartbeats of another run ({beat['run_id']}, worker "
+                f"{beat['worker']}): this run is {self.key.run_id}", throttle_duration_sec=60)
             return
-        lease = self.book.leases.get(beat["job_id"])
-        if lease is not None and lease.worker == "?":
-            lease.worker = beat["worker"]
-        self.book.heartbeat(beat["job_id"], beat["worker"])
+        job_id, token = beat["job_id"], beat["lease_token"]
+        if beat["state"] == "released":
+            if self.book.release(job_id, token):
+                self.get_logger().info(f"{beat['worker']} gave job {job_id} back")
+            return
+        if not self.book.heartbeat(job_id, token, beat["worker"]) and \
+                job_id not in self.book.done:
+            self.get_logger().warning(
+                f"dropped a heartbeat for job {job_id} from {beat['worker']}: it does not hold "
+                "the job's lease", throttle_duration_sec=30)
 
     def on_result(self, msg: UInt8MultiArray) -> None:
         try:
             result = JobResult.from_blob(bytes(msg.data), self.max_blob)
         except WireError as exc:
             self.get_logger().error(f"dropped a result: {exc}")
+            return
+        if result.run_id != self.key.run_id:
+            self.get_logger().warning(
+                f"dropped a result for job {result.job_id} from {result.worker}: it belongs to "
+                f"another run ({result.run_id}; this run is {self.key.run_id})")
+            return
+        if not self.book.key.verify(result.job_id, result.lease_token):
+            self.get_logger().warning(
+                f"dropped a result for job {result.job_id} from {result.worker}: its sender "
+                "never held a lease of this job")
             return
         try:
             stored = self.run.record(result)
@@ -227,7 +250,7 @@ class EvolutionManager(Node):
             kind = "duplicate" if result.job_id in self.book.done else "unknown"
             self.get_logger().warning(f"ignored a {kind} result for job {result.job_id}")
             return
-        self.book.complete(result.job_id)
+        self.book.complete(result.job_id, result.lease_token)
         self.get_logger().info(f"robot {result.robot_id} trained by {result.worker}: fitness "
                                f"{result.fitness:.3f} ({self.run.robots_trained}/"
                                f"{self.run.config.budget})")
@@ -236,8 +259,9 @@ class EvolutionManager(Node):
 
     def _expire(self) -> None:
         for lease in self.book.expire():
-            self.get_logger().warning(f"lease of job {lease.job_id} expired "
-                                      f"(worker {lease.worker}); back in the queue")
+            who = f"worker {lease.worker}" if lease.claimed else "never claimed"
+            self.get_logger().warning(f"lease of job {lease.job_id} expired ({who}); back in "
+                                      "the queue")
 
     def on_timer(self) -> None:
         self._expire()
@@ -256,7 +280,7 @@ class EvolutionManager(Node):
             "generation": self.run.generation, "robots_trained": self.run.robots_trained,
             "budget": self.run.config.budget, "finished": self.run.finished,
             "queued": list(self.book.queue), "leased": sorted(self.book.leases),
-            "waiting_for_workers": waiting,
+            "waiting_for_workers": waiting, "run_id": self.key.run_id,
             "idle_s": round(idle, 1) if waiting else 0.0,
         }
         self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))

@@ -34,12 +34,13 @@ class BridgeError(RuntimeError):
 class BridgeClient:
     def __init__(self, context_node_name: str, bridges: list[str], timeout_s: float = 30.0,
                  max_bytes: int = DEFAULT_MAX_BLOB,
-                 should_stop: Callable[[], bool] | None = None):
+                 should_stop: Callable[[], bool] | None = None, namespace: str = ""):
         if not bridges:
             raise ValueError("a BridgeClient needs at least one bridge name")
         # its own name even where the process's command line renames its node (`-r __node:=`,
-        # as `ros2 launch` does): two nodes of one name in a process clash on /rosout
-        self.node = Node(context_node_name, use_global_arguments=False)
+        # as `ros2 launch` does): two nodes of one name in a process clash on /rosout. Without
+        # the global arguments it must be told the namespace (the worker's)
+        self.node = Node(context_node_name, namespace=namespace, use_global_arguments=False)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.timeout, self.max_bytes = float(timeout_s), int(max_bytes)

@@ -35,6 +35,7 @@ The node wires four parts, one file each: the session server (bridge_sessions), 
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -56,6 +57,7 @@ from .common import (
     LATCHED,
     LATEST,
     RELIABLE,
+    STATUS,
     declare,
     node_main,
     sim_topic,
@@ -73,8 +75,10 @@ PARAMETERS = {
     "record": (True, "record every evaluation rollout to an MCAP file in record_dir "
                      "(training sessions are never recorded)"),
     "record_dir": ("", "folder of the evaluation recordings (gen<G>-robot<R>.mcap); empty: "
-                       "the run folder's recordings/ when this machine has the run folder "
-                       "(the robot's header names it), else ./recordings"),
+                       "the run folder's recordings/ of the run this bridge serves, when this "
+                       "machine has it (the robot's header names it), else ./recordings"),
+    "max_waiting_evaluations": (8, "robots waiting to be evaluated at most; beyond, the "
+                                   "oldest is dropped (logged)"),
 }
 
 
@@ -99,7 +103,9 @@ class SimulatorBridge(Node):
         recordings = (EvaluationRecordings(self.name, record_dir, self.display.topics, self._log)
                       if p["record"] else None)
         self.player = EvaluationPlayer(self.name, int(p["eval_seed"]), self.display,
-                                       recordings, self._report, self._log)
+                                       recordings, self._report, self._log,
+                                       int(p["max_waiting_evaluations"]))
+        self.create_subscription(String, STATUS, self.on_status, LATCHED)
         self.pub_reply = self.create_publisher(UInt8MultiArray, sim_topic(self.name, "replies"),
                                                RELIABLE)
         self.pub_eval = self.create_publisher(String, EVALUATIONS, LATCHED)
@@ -163,6 +169,16 @@ class SimulatorBridge(Node):
         self.player.add(blob, meta)
         if self.player.current is not None:
             self.eval_timer.reset()
+
+    def on_status(self, msg: String) -> None:
+        """Learn the run id of the manager in this namespace: recordings go to its folder."""
+        try:
+            run_id = json.loads(msg.data).get("run_id")
+        except (ValueError, AttributeError):
+            return
+        if isinstance(run_id, str) and run_id != self.player.served_run:
+            self.player.served_run = run_id
+            self.get_logger().info(f"serving run {run_id}")
 
     def on_eval_step(self) -> None:
         if not self.player.step():

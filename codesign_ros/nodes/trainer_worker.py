@@ -6,6 +6,9 @@
 Any number of workers, started and stopped at any time. Training runs in a thread so the node
 keeps answering (heartbeats every second); SIGINT/SIGTERM give the current lease back. The
 simulator runs in this process unless ``simulator_bridges`` names bridges (round robin per job).
+
+A worker serves one run at a time, the one its current job came from: its heartbeats and its
+result carry that job's run id and lease token, and its log names the run.
 """
 from __future__ import annotations
 
@@ -18,7 +21,6 @@ from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
-from .. import weights
 from ..evolution import Job, train_job
 from ..ppo import TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
@@ -64,7 +66,7 @@ class TrainerWorker(Node):
         if bridges:
             self.bridges = BridgeClient(f"{self.get_name()}_sim", bridges,
                                         float(p["bridge_timeout_s"]), self.max_blob,
-                                        self.stopping.is_set)
+                                        self.stopping.is_set, self.get_namespace())
         self.create_timer(float(p["poll_period_s"]), self.on_poll)
         self.create_timer(1.0, self.on_heartbeat)
         self.get_logger().info(f"trainer worker {self.name} ready")
@@ -76,8 +78,8 @@ class TrainerWorker(Node):
         except WireError as exc:
             self.get_logger().error(f"dropped job weights: {exc}")
             return
-        if "job_id" in meta:
-            self.blobs[meta["job_id"]] = blob
+        if "sha256" in meta:  # by content: job ids repeat from run to run
+            self.blobs[meta["sha256"]] = blob
             while len(self.blobs) > 64:
                 self.blobs.pop(next(iter(self.blobs)))
 
@@ -120,8 +122,8 @@ class TrainerWorker(Node):
         job = self.job
         blob = None
         if job["init_sha256"] is not None:
-            blob = self.blobs.get(job["job_id"])
-            if blob is None or weights.read_metadata(blob).get("sha256") != job["init_sha256"]:
+            blob = self.blobs.get(job["init_sha256"])
+            if blob is None:
                 if time.monotonic() - self.job_since > self.weights_timeout:
                     self.get_logger().error(f"no weights for job {job['job_id']}; giving it back")
                     self._beat("released")
@@ -134,12 +136,13 @@ class TrainerWorker(Node):
             self._beat("released")
             self.job = None
             return
-        self.get_logger().info(f"training robot {task.robot_id} (job {task.job_id})")
+        self.get_logger().info(f"training robot {task.robot_id} (job {task.job_id}) of run "
+                               f"{job['run_id']}")
         self.progress = {"update": 0, "eval_return": None}
-        self.thread = threading.Thread(target=self._train, args=(task,), daemon=True)
+        self.thread = threading.Thread(target=self._train, args=(task, job), daemon=True)
         self.thread.start()
 
-    def _train(self, job: Job) -> None:
+    def _train(self, job: Job, lease: dict) -> None:
         try:
             def on_eval(entry):
                 self.progress = {"update": entry["update"], "eval_return": entry["eval_return"]}
@@ -150,7 +153,8 @@ class TrainerWorker(Node):
                                                     bridge)
             res = train_job(job, on_eval=on_eval, should_stop=self.stopping.is_set,
                             make_envs=make_envs)
-            res.worker = self.name
+            res.worker, res.run_id, res.lease_token = (self.name, lease["run_id"],
+                                                       lease["lease_token"])
             msg = UInt8MultiArray()
             msg.data = res.to_blob(job.method)
             self.pub_result.publish(msg)
@@ -169,8 +173,9 @@ class TrainerWorker(Node):
         job = self.job  # the training thread may clear it at any moment
         if job is None:
             return
-        beat = {"schema": "codesign_ros/heartbeat/1", "worker": self.name,
-                "job_id": job["job_id"], "state": state, **self.progress}
+        beat = {"schema": "codesign_ros/heartbeat/2", "worker": self.name,
+                "job_id": job["job_id"], "state": state, "run_id": job["run_id"],
+                "lease_token": job["lease_token"], **self.progress}
         self.pub_progress.publish(String(data=encode_json("heartbeat", beat)))
 
     def on_heartbeat(self) -> None:
