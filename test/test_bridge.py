@@ -175,3 +175,41 @@ def test_system_with_bridges_reproduces_the_single_process_run(system, smoke_ref
     assert generations >= 2
     # one recording per generation's best robot, in the run folder (the bridge can reach it)
     assert len(list((out / "recordings").glob("gen*-robot*.mcap"))) == generations
+
+
+def test_recordings_go_only_to_the_served_runs_folder(tmp_path, monkeypatch):
+    import json
+    from pathlib import Path
+
+    from codesign_ros.nodes.bridge_recordings import EvaluationRecordings
+    monkeypatch.chdir(tmp_path)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({"run_id": "a" * 32}))
+    victim = tmp_path / "victim"  # looks like a run folder to the old check: config.json only
+    victim.mkdir()
+    (victim / "config.json").write_text("{}")
+    logged = []
+    rec = EvaluationRecordings("b", None, {}, lambda level, text: logged.append((level, text)))
+    ok = {"run_dir": str(run), "run_id": "a" * 32, "robot_id": 1}
+    assert rec.folder(ok, "a" * 32) == run / "recordings"
+    for meta, served in [(ok, None), (ok, "b" * 32), ({**ok, "run_id": "b" * 32}, "a" * 32),
+                         ({**ok, "run_dir": str(victim)}, "a" * 32)]:
+        assert rec.folder(meta, served) == Path("recordings")
+    assert len(logged) == 4 and all(level == "warning" and "not recording robot 1" in text
+                                    for level, text in logged)
+    assert EvaluationRecordings("b", tmp_path / "mine", {}, print).folder(
+        {**ok, "run_dir": str(victim)}) == tmp_path / "mine"
+
+
+def test_the_evaluation_queue_is_bounded_and_says_what_it_drops():
+    from codesign_ros.nodes.bridge_evaluations import EvaluationPlayer
+    logged = []
+    player = EvaluationPlayer("b", -1, None, None, print,
+                              lambda level, text: logged.append((level, text)), max_waiting=3)
+    player.current = object()  # something is playing: robots wait
+    for i in range(10):
+        player.add(b"", {"robot_id": i, "generation": 0})
+    assert [meta["robot_id"] for _, meta in player.waiting] == [7, 8, 9]
+    assert len(logged) == 7 and logged[0] == (
+        "warning", "evaluation queue full (3 waiting): dropped robot 0 of generation 0")
