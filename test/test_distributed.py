@@ -4,6 +4,7 @@ import signal
 import time
 
 import numpy as np
+import pytest
 
 from codesign_ros.config import load_config
 
@@ -273,3 +274,55 @@ def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference
     assert "it belongs to another run" in logs and "ignored a duplicate result" in logs
     assert "dropped heartbeats of another run" in logs
     assert "another run" not in system.log("managerC")
+
+
+def test_a_full_disk_stops_the_manager_in_one_line_and_it_resumes(system, smoke_reference,
+                                                                  tmp_path):
+    import subprocess
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(disk)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        out = disk / "run"
+        params = (f"config:={SMOKE}", f"output_dir:={out}", "rerun:=off")
+        first = system.start("manager1", "evolution_manager", *params)
+        system.start("worker", "trainer_worker", "worker_name:=steady")
+        system.wait_log("manager1", "generation 0:")
+        filler = disk / "filler"
+        with open(filler, "wb") as fh:  # fill what is left of the disk
+            try:
+                while True:
+                    fh.write(bytes(1 << 16))
+                    fh.flush()
+            except OSError:
+                pass
+        assert first.wait(timeout=120) == 1, system.log("manager1")
+        log = system.log("manager1")
+        assert "Traceback" not in log
+        errors = [line for line in log.splitlines() if "cannot write the run folder" in line]
+        assert len(errors) == 1 and "No space left on device" in errors[0], log
+        # the folder still holds a consistent state
+        json.loads((out / "checkpoint.json").read_text())
+        for line in (out / "generations.jsonl").read_text().splitlines():
+            json.loads(line)
+        filler.unlink()
+        second = system.start("manager2", "evolution_manager", *params)
+        assert second.wait(timeout=300) == 0, system.log("manager2")
+        assert "resumed" in system.log("manager2")
+        assert (out / "generations.jsonl").read_text() == \
+            (smoke_reference / "generations.jsonl").read_text()
+    finally:
+        system.stop_all(timeout=20)
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def test_an_unwritable_run_folder_is_one_line_at_start(system, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
+                           f"output_dir:={blocker / 'run'}", "rerun:=off")
+    assert manager.wait(timeout=60) == 2
+    log = system.log("manager")
+    assert "Traceback" not in log and "Not a directory" in log, log

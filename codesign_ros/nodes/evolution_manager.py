@@ -67,6 +67,7 @@ class EvolutionManager(Node):
         super().__init__("evolution_manager")
         p = declare(self, PARAMETERS)
         self.finished, self.exit_code = False, 0
+        self.broken = False   # a write to the run folder failed: stop, and write nothing more
         self.max_blob = int(p["max_blob_bytes"])
         self.exit_when_done = bool(p["exit_when_done"])
         cfg = load_config(p["config"] or None, task=p["task"], method=p["method"],
@@ -242,7 +243,10 @@ class EvolutionManager(Node):
             return
         try:
             stored = self.run.record(result)
-        except (OSError, ValueError) as exc:
+        except OSError as exc:
+            self._stop_on_write_error(exc)
+            return
+        except ValueError as exc:
             # not stored: the lease stays, expires, and the robot is trained again
             self.get_logger().error(f"cannot store the result of job {result.job_id}: {exc}")
             return
@@ -255,7 +259,21 @@ class EvolutionManager(Node):
                                f"{result.fitness:.3f} ({self.run.robots_trained}/"
                                f"{self.run.config.budget})")
         self.jobs.pop(result.job_id, None)
-        self._advance()
+        try:
+            self._advance()
+        except OSError as exc:
+            self._stop_on_write_error(exc)
+
+    def _stop_on_write_error(self, exc: OSError) -> None:
+        """Say in one line that the run folder is unwritable (a full disk), and stop: exit 1.
+
+        Every file of the run is written atomically, so the folder still holds the last
+        consistent state; what is in memory may not be, so nothing more is written.
+        """
+        self.get_logger().error(
+            f"cannot write the run folder {self.run.out}: {exc}; stopping. Start the manager "
+            "again once the folder is writable: the run resumes")
+        self.broken, self.finished, self.exit_code = True, True, 1
 
     def _expire(self) -> None:
         for lease in self.book.expire():
@@ -286,12 +304,17 @@ class EvolutionManager(Node):
         self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
 
     def close(self) -> None:
-        self.run.save()
+        if not self.broken:
+            try:
+                self.run.save()
+            except OSError as exc:
+                self.get_logger().error(f"cannot save the run folder {self.run.out}: {exc}")
         self.viz.close()
 
 
 def main(args=None):
-    node_main(EvolutionManager, "evolution_manager", (ConfigError,), args)
+    # an unwritable or full output_dir at start is one line too (exit 2), like a bad parameter
+    node_main(EvolutionManager, "evolution_manager", (ConfigError, OSError), args)
 
 
 if __name__ == "__main__":
