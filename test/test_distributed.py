@@ -228,10 +228,10 @@ def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference
     # C (seed 0 again, its own folder) runs in the namespace /exp1 with its own worker. A
     # stranger replays every result it hears. Each run ends with its own single-process result.
     import rclpy
-    from std_msgs.msg import UInt8MultiArray
+    from std_msgs.msg import String, UInt8MultiArray
 
     from codesign_ros.evolution import run_codesign
-    from codesign_ros.nodes.common import RELIABLE, RESULTS
+    from codesign_ros.nodes.common import LATCHED, RELIABLE, RESULTS, STATUS
 
     ref_b = tmp_path / "reference-seed1"
     run_codesign(load_config(SMOKE, seed=1), ref_b)
@@ -253,6 +253,11 @@ def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference
             replay.publish(msg)
 
     ros_here.create_subscription(UInt8MultiArray, RESULTS, again, RELIABLE)
+    status = {}  # run id -> the manager's latest status
+    for topic in (STATUS, "/exp1/" + STATUS):
+        ros_here.create_subscription(
+            String, topic, lambda m: status.__setitem__(json.loads(m.data)["run_id"],
+                                                        json.loads(m.data)), LATCHED)
     managers = [system.procs[f"manager{n}"] for n in runs]
     deadline = time.time() + 400
     while any(m.poll() is None for m in managers):
@@ -270,10 +275,18 @@ def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference
                    for p in (tmp_path / n / "robots").glob("*.json")} for n in runs}
     assert workers["A"] | workers["B"] <= {"w1", "w2"} and workers["C"] == {"w3"}
     assert len(heard) >= 2 * load_config(SMOKE).budget  # A's and B's results (C's are in /exp1)
-    logs = system.log("managerA") + system.log("managerB")
-    assert "it belongs to another run" in logs and "ignored a duplicate result" in logs
-    assert "dropped heartbeats of another run" in logs
-    assert "another run" not in system.log("managerC")
+    # what each manager dropped, from its final status: A and B each other's results and
+    # heartbeats, and the replays of their own as duplicates; C, in its namespace, nothing
+    ids = {n: json.loads((tmp_path / n / "run.json").read_text())["run_id"] for n in runs}
+    assert len(set(ids.values())) == 3
+    final = {n: status[ids[n]] for n in runs}
+    assert all(final[n]["finished"] for n in runs), final
+    for n in "AB":
+        dropped = final[n]["dropped"]
+        assert dropped.get("result of another run", 0) > 0, final[n]
+        assert dropped.get("heartbeat of another run", 0) > 0, final[n]
+    assert sum(final[n]["dropped"].get("duplicate result", 0) for n in "AB") > 0, final
+    assert not any("another run" in reason for reason in final["C"]["dropped"]), final["C"]
 
 
 def test_a_full_disk_stops_the_manager_in_one_line_and_it_resumes(system, smoke_reference,

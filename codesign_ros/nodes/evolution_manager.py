@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
@@ -68,6 +69,7 @@ class EvolutionManager(Node):
         p = declare(self, PARAMETERS)
         self.finished, self.exit_code = False, 0
         self.broken = False   # a write to the run folder failed: stop, and write nothing more
+        self.dropped: Counter[str] = Counter()   # messages not taken, by reason (in the status)
         self.max_blob = int(p["max_blob_bytes"])
         self.exit_when_done = bool(p["exit_when_done"])
         cfg = load_config(p["config"] or None, task=p["task"], method=p["method"],
@@ -208,11 +210,13 @@ class EvolutionManager(Node):
             beat = decode_json("heartbeat", msg.data)
         except WireError as exc:
             self.get_logger().error(f"dropped a progress message: {exc}")
+            self.dropped["malformed heartbeat"] += 1
             return
         if beat["run_id"] != self.key.run_id:  # another run's worker on this domain
             self.get_logger().warning(
                 f"dropped heartbeats of another run ({beat['run_id']}, worker "
                 f"{beat['worker']}): this run is {self.key.run_id}", throttle_duration_sec=60)
+            self.dropped["heartbeat of another run"] += 1
             return
         job_id, token = beat["job_id"], beat["lease_token"]
         if beat["state"] == "released":
@@ -224,22 +228,26 @@ class EvolutionManager(Node):
             self.get_logger().warning(
                 f"dropped a heartbeat for job {job_id} from {beat['worker']}: it does not hold "
                 "the job's lease", throttle_duration_sec=30)
+            self.dropped["heartbeat without the lease"] += 1
 
     def on_result(self, msg: UInt8MultiArray) -> None:
         try:
             result = JobResult.from_blob(bytes(msg.data), self.max_blob)
         except WireError as exc:
             self.get_logger().error(f"dropped a result: {exc}")
+            self.dropped["malformed result"] += 1
             return
         if result.run_id != self.key.run_id:
             self.get_logger().warning(
                 f"dropped a result for job {result.job_id} from {result.worker}: it belongs to "
                 f"another run ({result.run_id}; this run is {self.key.run_id})")
+            self.dropped["result of another run"] += 1
             return
         if not self.book.key.verify(result.job_id, result.lease_token):
             self.get_logger().warning(
                 f"dropped a result for job {result.job_id} from {result.worker}: its sender "
                 "never held a lease of this job")
+            self.dropped["result without a lease"] += 1
             return
         try:
             stored = self.run.record(result)
@@ -253,6 +261,7 @@ class EvolutionManager(Node):
         if not stored:
             kind = "duplicate" if result.job_id in self.book.done else "unknown"
             self.get_logger().warning(f"ignored a {kind} result for job {result.job_id}")
+            self.dropped[f"{kind} result"] += 1
             return
         self.book.complete(result.job_id, result.lease_token)
         self.get_logger().info(f"robot {result.robot_id} trained by {result.worker}: fitness "
@@ -299,6 +308,7 @@ class EvolutionManager(Node):
             "budget": self.run.config.budget, "finished": self.run.finished,
             "queued": list(self.book.queue), "leased": sorted(self.book.leases),
             "waiting_for_workers": waiting, "run_id": self.key.run_id,
+            "dropped": dict(sorted(self.dropped.items())),
             "idle_s": round(idle, 1) if waiting else 0.0,
         }
         self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
