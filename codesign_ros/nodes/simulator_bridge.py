@@ -119,7 +119,8 @@ class SimulatorBridge(Node):
         self.eval_timer = self.create_timer(0.001, self.on_eval_step)
         self.eval_timer.cancel()
         self.get_logger().info(
-            f"simulator bridge {self.name} ready on {sim_topic(self.name, 'requests')}; "
+            f"simulator bridge {self.name} ready on "
+            f"{self.resolve_topic_name(sim_topic(self.name, 'requests'))}; "
             "evaluations " + ("not recorded" if recordings is None else "recorded to " + (
                 str(record_dir.resolve()) if record_dir is not None else
                 "the run folder's recordings/ (or ./recordings)")))
