@@ -224,9 +224,10 @@ def test_a_manager_without_workers_says_so_and_a_late_worker_finishes_the_run(
 
 
 def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference, tmp_path):
-    # A (seed 0) and B (seed 1: another run) share one domain, one namespace and two workers;
-    # C (seed 0 again, its own folder) runs in the namespace /exp1 with its own worker. A
-    # stranger replays every result it hears. Each run ends with its own single-process result.
+    # one domain, two namespaces: in /a, runs A (seed 0) and B (seed 1: another config) share
+    # two workers; in /b, runs C and D (both seed 0: the same config, two folders) share two
+    # others. A stranger replays every result it hears in each. Each run ends with its own
+    # single-process result.
     import rclpy
     from std_msgs.msg import String, UInt8MultiArray
 
@@ -235,29 +236,29 @@ def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference
 
     ref_b = tmp_path / "reference-seed1"
     run_codesign(load_config(SMOKE, seed=1), ref_b)
-    runs = {"A": (0, ()), "B": (1, ()), "C": (0, ("__ns:=/exp1",))}
-    for name, (seed, remaps) in runs.items():
+    runs = {"A": (0, "a"), "B": (1, "a"), "C": (0, "b"), "D": (0, "b")}
+    for name, (seed, ns) in runs.items():
         system.start(f"manager{name}", "evolution_manager", f"config:={SMOKE}", f"seed:={seed}",
                      f"output_dir:={tmp_path / name}", "lease_timeout_s:=5.0", "rerun:=off",
-                     remaps=remaps)
-    system.start("w1", "trainer_worker", "worker_name:=w1")
-    system.start("w2", "trainer_worker", "worker_name:=w2")
-    system.start("w3", "trainer_worker", "worker_name:=w3", remaps=("__ns:=/exp1",))
-    replay = ros_here.create_publisher(UInt8MultiArray, RESULTS, RELIABLE)
-    heard = set()
+                     remaps=(f"__ns:=/{ns}",))
+    for ns in "ab":
+        for i in (1, 2):
+            system.start(f"w{ns}{i}", "trainer_worker", f"worker_name:=w{ns}{i}",
+                         remaps=(f"__ns:=/{ns}",))
+    heard, status = set(), {}  # results heard; run id -> the manager's latest status
+    for ns in "ab":
+        replay = ros_here.create_publisher(UInt8MultiArray, f"/{ns}/{RESULTS}", RELIABLE)
 
-    def again(msg):  # the probe hears its own replays too: each result is replayed once
-        data = bytes(msg.data)
-        if data not in heard:
-            heard.add(data)
-            replay.publish(msg)
+        def again(msg, replay=replay):  # the probe hears its own replays: each goes out once
+            data = bytes(msg.data)
+            if data not in heard:
+                heard.add(data)
+                replay.publish(msg)
 
-    ros_here.create_subscription(UInt8MultiArray, RESULTS, again, RELIABLE)
-    status = {}  # run id -> the manager's latest status
-    for topic in (STATUS, "/exp1/" + STATUS):
+        ros_here.create_subscription(UInt8MultiArray, f"/{ns}/{RESULTS}", again, RELIABLE)
         ros_here.create_subscription(
-            String, topic, lambda m: status.__setitem__(json.loads(m.data)["run_id"],
-                                                        json.loads(m.data)), LATCHED)
+            String, f"/{ns}/{STATUS}", lambda m: status.__setitem__(json.loads(m.data)["run_id"],
+                                                                    json.loads(m.data)), LATCHED)
     managers = [system.procs[f"manager{n}"] for n in runs]
     deadline = time.time() + 400
     while any(m.poll() is None for m in managers):
@@ -265,28 +266,28 @@ def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference
         rclpy.spin_once(ros_here, timeout_sec=0.1)
     for name in runs:
         assert system.procs[f"manager{name}"].wait() == 0, system.log(f"manager{name}")
-    want = {"A": smoke_reference, "B": ref_b, "C": smoke_reference}
+    want = {"A": smoke_reference, "B": ref_b, "C": smoke_reference, "D": smoke_reference}
+    budget = load_config(SMOKE).budget
     for name, ref in want.items():
         assert (tmp_path / name / "generations.jsonl").read_text() == \
             (ref / "generations.jsonl").read_text(), name
         trained = sorted(int(p.stem) for p in (tmp_path / name / "robots").glob("*.json"))
-        assert trained == list(range(load_config(SMOKE).budget)), name
+        assert trained == list(range(budget)), name
     workers = {n: {json.loads(p.read_text())["worker"]
                    for p in (tmp_path / n / "robots").glob("*.json")} for n in runs}
-    assert workers["A"] | workers["B"] <= {"w1", "w2"} and workers["C"] == {"w3"}
-    assert len(heard) >= 2 * load_config(SMOKE).budget  # A's and B's results (C's are in /exp1)
-    # what each manager dropped, from its final status: A and B each other's results and
-    # heartbeats, and the replays of their own as duplicates; C, in its namespace, nothing
+    assert workers["A"] | workers["B"] <= {"wa1", "wa2"}  # the namespaces do not mix
+    assert workers["C"] | workers["D"] <= {"wb1", "wb2"}
+    assert len(heard) >= 4 * budget
+    # what each manager dropped, from its final status: the other run's results and
+    # heartbeats in its namespace, and the replays of its own results as duplicates
     ids = {n: json.loads((tmp_path / n / "run.json").read_text())["run_id"] for n in runs}
-    assert len(set(ids.values())) == 3
+    assert len(set(ids.values())) == 4
     final = {n: status[ids[n]] for n in runs}
     assert all(final[n]["finished"] for n in runs), final
-    for n in "AB":
-        dropped = final[n]["dropped"]
-        assert dropped.get("result of another run", 0) > 0, final[n]
-        assert dropped.get("heartbeat of another run", 0) > 0, final[n]
-    assert sum(final[n]["dropped"].get("duplicate result", 0) for n in "AB") > 0, final
-    assert not any("another run" in reason for reason in final["C"]["dropped"]), final["C"]
+    for n in runs:
+        assert final[n]["dropped"].get("result of another run", 0) > 0, final[n]
+        assert final[n]["dropped"].get("heartbeat of another run", 0) > 0, final[n]
+    assert sum(final[n]["dropped"].get("duplicate result", 0) for n in runs) > 0, final
 
 
 def test_a_full_disk_stops_the_manager_in_one_line_and_it_resumes(system, smoke_reference,

@@ -116,6 +116,8 @@ class TrainerWorker(Node):
             self.get_logger().error(f"dropped a job: {exc}")
             return
         self.job_since = time.monotonic()
+        self.progress = {"update": 0, "eval_return": None}
+        self._beat("training")  # claim the lease at once (other runs' managers answered too)
         self._maybe_start()
 
     def _maybe_start(self) -> None:
