@@ -18,15 +18,13 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
-import os
 import secrets
-import tempfile
 import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from .fsutil import atomic_write_json
+from .fsutil import atomic_write_bytes, atomic_write_json
 
 RUN_FILE, KEY_FILE = "run.json", "lease.key"
 
@@ -59,17 +57,7 @@ class LeaseKey:
                                  f"and {KEY_FILE} to give the run a new one") from exc
             return cls(run_id, secret)
         key = cls.random()
-        out.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{KEY_FILE}.", dir=out)  # mode 0600 from the start
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write(key._secret.hex() + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, key_file)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write_bytes(key_file, key._secret.hex().encode() + b"\n", private=True)
         atomic_write_json(run_file, {"run_id": key.run_id})
         return key
 
