@@ -140,7 +140,6 @@ class TrainerWorker(Node):
             return
         self.get_logger().info(f"training robot {task.robot_id} (job {task.job_id}) of run "
                                f"{job['run_id']}")
-        self.progress = {"update": 0, "eval_return": None}
         self.thread = threading.Thread(target=self._train, args=(task, job), daemon=True)
         self.thread.start()
 
