@@ -21,7 +21,7 @@ import json
 import secrets
 import time
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .fsutil import atomic_write_bytes, atomic_write_json
@@ -85,15 +85,29 @@ class Lease:
     attempts: int
     token: str
     claimed: bool = False
+    offered_at: float = 0.0
+    offers: set[str] = field(default_factory=set)  # tokens handed out while it was unclaimed
 
 
 class LeaseBook:
+    """The jobs of one run: queued, leased to a worker, or done.
+
+    A lease is handed out with a fresh token and is *unclaimed* until its worker's first
+    heartbeat. When several managers answer one ``get_job`` call (two runs in one namespace),
+    the worker takes one answer and the others' leases are never claimed; so when the queue is
+    empty, a lease still unclaimed ``reoffer_after`` seconds after it was handed out is handed
+    out again, with another token, and the first token to claim it holds it. Unclaimed leases
+    also expire after ``claim_timeout`` (at most the lease timeout); claimed ones after
+    ``lease_timeout`` without a heartbeat.
+    """
+
     def __init__(self, lease_timeout: float, clock=time.monotonic, key: LeaseKey | None = None,
-                 claim_timeout: float = 15.0):
+                 claim_timeout: float = 15.0, reoffer_after: float = 1.0):
         if lease_timeout <= 0:
             raise ValueError("lease_timeout must be > 0")
         self.timeout = float(lease_timeout)
         self.claim_timeout = min(float(claim_timeout), self.timeout)
+        self.reoffer_after = float(reoffer_after)
         self.clock = clock
         self.key = key or LeaseKey.random()
         self.queue: list[str] = []          # jobs waiting for a worker, in order
@@ -106,15 +120,36 @@ class LeaseBook:
             self.queue.append(job_id)
 
     def lease(self, worker: str = "?") -> Lease | None:
-        """Return the next queued job with a fresh token, or None (call expire() first)."""
+        """Return the next queued job with a fresh token, or None (call expire() first).
+
+        With the queue empty, the lease unclaimed longest (for at least ``reoffer_after``
+        seconds) is offered again instead.
+        """
+        now = self.clock()
         if not self.queue:
-            return None
+            stale = [lease for lease in self.leases.values()
+                     if not lease.claimed and now - lease.offered_at >= self.reoffer_after]
+            if not stale:
+                return None
+            lease = min(stale, key=lambda held: held.offered_at)
+            lease.token = self.key.mint(lease.job_id)
+            lease.offers.add(lease.token)
+            lease.offered_at, lease.worker = now, worker
+            lease.deadline = now + self.claim_timeout
+            lease.attempts = self._attempts[lease.job_id] = lease.attempts + 1
+            return lease
         job_id = self.queue.pop(0)
         self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
-        lease = Lease(job_id, worker, self.clock() + self.claim_timeout, self._attempts[job_id],
-                      self.key.mint(job_id))
+        token = self.key.mint(job_id)
+        lease = Lease(job_id, worker, now + self.claim_timeout, self._attempts[job_id], token,
+                      offered_at=now, offers={token})
         self.leases[job_id] = lease
         return lease
+
+    @staticmethod
+    def _holds(lease: Lease | None, token: str) -> bool:
+        return lease is not None and (token == lease.token or
+                                      (not lease.claimed and token in lease.offers))
 
     def heartbeat(self, job_id: str, token: str, worker: str = "?") -> bool:
         """Move the deadline of the lease ``token`` holds; False if it holds none.
@@ -127,16 +162,16 @@ class LeaseBook:
             self.queue.remove(job_id)
             lease = self.leases[job_id] = Lease(job_id, worker, 0.0,
                                                 self._attempts.get(job_id, 0), token)
-        if lease is None or lease.token != token:
+        if not self._holds(lease, token):
             return False
-        lease.worker, lease.claimed = worker, True
+        lease.worker, lease.claimed, lease.token, lease.offers = worker, True, token, set()
         lease.deadline = self.clock() + self.timeout
         return True
 
     def release(self, job_id: str, token: str) -> bool:
         """Give a lease back (shutdown): the job returns to the front of the queue."""
         lease = self.leases.get(job_id)
-        if lease is None or lease.token != token:
+        if not self._holds(lease, token):
             return False
         del self.leases[job_id]
         self.queue.insert(0, job_id)

@@ -47,6 +47,33 @@ def test_a_lease_nobody_claims_expires_early():
     assert book.leases["a"].claimed and book.leases["a"].worker == "w1"
 
 
+def test_an_unclaimed_lease_is_offered_again_and_the_first_claim_holds_it():
+    # two runs' managers in one namespace both answer a worker's get_job call; the worker takes
+    # one answer, so the other manager's lease is never claimed: it must not sit idle
+    clock = Clock()
+    book = LeaseBook(60.0, clock, claim_timeout=15.0, reoffer_after=1.0)
+    book.add("a")
+    lost = book.lease("w1").token
+    clock.t = 0.5
+    assert book.lease("w2") is None  # too soon: w1's claim may still be on its way
+    clock.t = 1.5
+    again = book.lease("w2")
+    taken = again.token
+    assert (again.job_id, again.attempts) == ("a", 2) and taken != lost
+    assert book.heartbeat("a", taken, "w2")
+    assert not book.heartbeat("a", lost, "w1")  # the first claim holds the lease
+    clock.t = 3.0
+    assert book.lease("w3") is None  # a claimed lease is not offered again
+    assert book.complete("a", taken) == "accepted"
+    # a slow claim of the first offer still wins when it arrives first
+    book.add("b")
+    first = book.lease("w1").token
+    clock.t = 5.0
+    second = book.lease("w2").token
+    assert book.heartbeat("b", first, "w1") and not book.heartbeat("b", second, "w2")
+    assert book.leases["b"].worker == "w1"
+
+
 def test_results_count_once_even_after_a_re_lease():
     clock = Clock()
     book = LeaseBook(1.0, clock)
