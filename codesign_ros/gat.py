@@ -22,6 +22,10 @@ so the logits are one broadcast sum [B, H, N, N] plus a diagonal, masked to the 
 matrix. ``reference_gat`` calls GATConv on the same batch as one disjoint graph; tests hold the
 two equal in value and gradient.
 
+``GATLayer`` holds a GATConv's parameters under GATConv's names, drawn from the RNG exactly as
+GATConv draws them (tested), without importing PyG: PyG pulls in torch._dynamo, about 1.4 s of
+every node process's start. PyG is imported only by ``reference_gat``.
+
 Edge messages (``PolicyConfig.edge_messages``; not in GATConv or the paper): a layer may carry a
 linear map ``edge_msg`` (W_m: [H*C, 2]) so that each message also carries its edge's offset,
 
@@ -37,10 +41,64 @@ attention weights.
 """
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
-from torch import Tensor
-from torch_geometric.nn import GATConv
+from torch import Tensor, nn
+
+
+def _glorot(param: Tensor) -> None:
+    """PyG's ``inits.glorot``: uniform in +-sqrt(6 / (fan of the last two dims))."""
+    bound = math.sqrt(6.0 / (param.size(-2) + param.size(-1)))
+    with torch.no_grad():
+        param.uniform_(-bound, bound)
+
+
+class GATLayer(nn.Module):
+    """The parameters of ``GATConv(in_dim, channels, heads, edge_dim=2)``, for ``dense_gat``.
+
+    Names and shapes are GATConv's (``lin.weight``, ``att_src``, ``att_dst``,
+    ``lin_edge.weight``, ``att_edge``, ``bias``), so weight files need no conversion, and they
+    are registered and drawn in GATConv's order: PyG's Linear draws its glorot weight when built
+    and GATConv's ``reset_parameters`` draws it again, so ``lin`` and ``lin_edge`` are drawn
+    twice. The same seed gives the same values as GATConv.
+    """
+
+    negative_slope = 0.2
+
+    def __init__(self, in_dim: int, channels: int, heads: int, concat: bool = True,
+                 edge_dim: int = 2):
+        super().__init__()
+        self.in_channels, self.out_channels, self.heads = in_dim, channels, heads
+        self.concat, self.edge_dim = concat, edge_dim
+        width = heads * channels
+        self.lin = torch.nn.utils.skip_init(nn.Linear, in_dim, width, bias=False)
+        _glorot(self.lin.weight)
+        self.att_src = nn.Parameter(torch.empty(1, heads, channels))
+        self.att_dst = nn.Parameter(torch.empty(1, heads, channels))
+        self.lin_edge = torch.nn.utils.skip_init(nn.Linear, edge_dim, width, bias=False)
+        _glorot(self.lin_edge.weight)
+        self.att_edge = nn.Parameter(torch.empty(1, heads, channels))
+        self.bias = nn.Parameter(torch.empty(width if concat else channels))
+        for param in (self.lin.weight, self.lin_edge.weight, self.att_src, self.att_dst,
+                      self.att_edge):  # GATConv.reset_parameters
+            _glorot(param)
+        with torch.no_grad():
+            self.bias.zero_()
+
+    def as_gatconv(self):
+        """Return a PyG GATConv that shares this layer's parameters (for ``reference_gat``)."""
+        from torch_geometric.nn import GATConv
+        with torch.random.fork_rng(devices=[]):
+            conv = GATConv(self.in_channels, self.out_channels, heads=self.heads,
+                           concat=self.concat, edge_dim=self.edge_dim)
+        conv.lin.weight, conv.lin_edge.weight = self.lin.weight, self.lin_edge.weight
+        conv.att_src, conv.att_dst, conv.att_edge = self.att_src, self.att_dst, self.att_edge
+        conv.bias = self.bias
+        if hasattr(self, "edge_msg"):
+            conv.edge_msg = self.edge_msg
+        return conv
 
 
 class FixedGraph(torch.nn.Module):
@@ -71,9 +129,11 @@ def edge_features(graph: FixedGraph, pos: Tensor, scale: float) -> Tensor:
     return (pos[:, src] - pos[:, dst]) * scale
 
 
-def dense_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor, scale: float,
+def dense_gat(conv, graph: FixedGraph, x: Tensor, pos: Tensor, scale: float,
               return_attention: bool = False):
     """GATConv on B copies of one graph with edge features scale * (p_j - p_i).
+
+    ``conv`` is a GATLayer or a PyG GATConv (anything with their parameters).
 
     x [B, N, F], pos [B, N, 2] -> [B, N, H*C] (concat) or [B, N, C]. With ``return_attention``
     also the attention alpha [B, H, N(dst), N(src)] (zero off the graph).
@@ -84,13 +144,13 @@ def dense_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor, scale: f
                   _edge_msg(conv))
 
 
-def _edge_msg(conv: GATConv) -> Tensor | None:
+def _edge_msg(conv) -> Tensor | None:
     """W_m [H*C, 2] of a layer with edge messages, else None."""
     msg = getattr(conv, "edge_msg", None)
     return None if msg is None else msg.weight
 
 
-def dense_gat_pair(first: GATConv, second: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor,
+def dense_gat_pair(first, second, graph: FixedGraph, x: Tensor, pos: Tensor,
                    scale: float) -> tuple[Tensor, Tensor]:
     """Run two GATConv layers of the same shape on the same inputs, as one layer.
 
@@ -145,9 +205,13 @@ def _dense(w, att_src, att_dst, w_edge, att_edge, heads, ch, concat, bias, slope
     return (out, alpha) if return_attention else out
 
 
-def reference_gat(conv: GATConv, graph: FixedGraph, x: Tensor, pos: Tensor,
-                  scale: float) -> Tensor:
-    """Compute dense_gat through PyG's GATConv: the batch as one disjoint graph of B*N nodes."""
+def reference_gat(conv, graph: FixedGraph, x: Tensor, pos: Tensor, scale: float) -> Tensor:
+    """Compute dense_gat through PyG's GATConv: the batch as one disjoint graph of B*N nodes.
+
+    ``conv`` is a GATConv, or a GATLayer (run as the GATConv that shares its parameters).
+    """
+    if isinstance(conv, GATLayer):
+        conv = conv.as_gatconv()
     b, n, f = x.shape
     e = graph.edge_index.shape[1]
     offsets = (torch.arange(b) * n).repeat_interleave(e)

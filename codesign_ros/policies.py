@@ -43,10 +43,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torch_geometric.nn import GATConv
 
 from .envs import EDGE_SCALE, MATERIAL_CHANNELS, describe
-from .gat import FixedGraph, dense_gat, dense_gat_pair, reference_gat
+from .gat import FixedGraph, GATLayer, dense_gat, dense_gat_pair, reference_gat
 from .graph import build_graph
 from .morphology import check_body
 
@@ -282,8 +281,8 @@ class GATActorCritic(ActorCritic):
         self.obs_norm = RunningNorm((n, node_dim) if self.per_node else node_dim)
         width = config.gat_channels * config.gat_heads
 
-        def conv(in_dim: int) -> GATConv:
-            layer = GATConv(in_dim, config.gat_channels, heads=config.gat_heads, edge_dim=2)
+        def conv(in_dim: int) -> GATLayer:
+            layer = GATLayer(in_dim, config.gat_channels, config.gat_heads)
             if config.edge_messages:
                 layer.edge_msg = nn.Linear(2, width, bias=False)
             return layer
@@ -320,7 +319,7 @@ class GATActorCritic(ActorCritic):
             x = x.mean(dim=1, keepdim=True).expand_as(x)
         return x, obs[..., 0:2]
 
-    def _layers(self, role: str) -> list[GATConv]:
+    def _layers(self, role: str) -> list[GATLayer]:
         """Return the GAT layers of the actor or the critic, in order."""
         return [getattr(self, f"{role}_gat"), *getattr(self, f"{role}_gat_more", ())]
 

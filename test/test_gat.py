@@ -2,7 +2,7 @@ import pytest
 import torch
 from torch_geometric.nn import GATConv
 
-from codesign_ros.gat import FixedGraph, dense_gat, reference_gat
+from codesign_ros.gat import FixedGraph, GATLayer, dense_gat, reference_gat
 from codesign_ros.graph import build_graph
 from codesign_ros.morphology import random_body
 
@@ -18,6 +18,26 @@ def _case(rng, heads, concat, batch=16, edge_messages=False):
     x = torch.randn(batch, g.num_nodes, 7)
     pos = torch.randn(batch, g.num_nodes, 2)
     return conv, graph, x, pos
+
+
+@pytest.mark.parametrize("in_dim,channels,heads,concat", [(7, 8, 1, True), (23, 16, 2, True),
+                                                           (64, 8, 8, True), (5, 4, 3, False)])
+def test_gatlayer_holds_gatconvs_parameters_drawn_as_gatconv_draws_them(in_dim, channels, heads,
+                                                                         concat):
+    # the policies build GATLayer, not GATConv: the same seed must give the same weights (and
+    # leave the RNG where GATConv leaves it), under the same names, in the same order
+    torch.manual_seed(3)
+    ours, after_ours = GATLayer(in_dim, channels, heads, concat), torch.rand(4)
+    torch.manual_seed(3)
+    pyg = GATConv(in_dim, channels, heads=heads, concat=concat, edge_dim=2)
+    after_pyg = torch.rand(4)
+    assert [n for n, _ in ours.named_parameters()] == [n for n, _ in pyg.named_parameters()]
+    for (name, a), b in zip(ours.named_parameters(), pyg.parameters()):
+        assert torch.equal(a, b), name
+    assert torch.equal(after_ours, after_pyg)
+    # and the GATConv it hands reference_gat shares its parameters, gradients included
+    conv = ours.as_gatconv()
+    assert all(a is b for a, b in zip(ours.parameters(), conv.parameters()))
 
 
 @pytest.mark.parametrize("edge_messages", [False, True])
