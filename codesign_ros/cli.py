@@ -75,7 +75,8 @@ def _evaluate_one(path: str, args) -> None:
         raise ConfigError(f"{path} names no evaluation seed (eval_seed); give --seed")
     seed = int(seed)
     action_mode = meta.get("action_mode", "centered")
-    ret, steps = evaluate_policy(model, seed, action_mode, int(meta.get("torch_threads", 1)))
+    ret, steps = evaluate_policy(model, seed, action_mode, int(meta.get("torch_threads", 1)),
+                                 int(meta.get("episode_steps", 0)) or None)
     recorded = meta.get("fitness")
     note = ""
     if recorded is not None and model.task == trained_on and args.seed is None:

@@ -25,7 +25,7 @@ from functools import lru_cache
 import numpy as np
 
 from .graph import VOXEL_SIZE, BodyGraph, build_graph, object_voxels
-from .morphology import check_body
+from .morphology import Body, as_body
 
 PAPER_TASKS = ("Pusher-v1", "Thrower-v0", "Carrier-v1", "Catcher-v0")
 # Simulated seconds per env step. EvoGym's Sim::step() runs physics_updates_per_step = 30
@@ -130,14 +130,14 @@ class RobotEnv:
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
         self.task = task
-        self.body = check_body(body)
+        self.body: Body = as_body(body)
         self.graph: BodyGraph = build_graph(self.body)
         self.action_mode = action_mode
         gym = _import_evogym()
         with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
             # gymnasium's MuJoCo "Pusher-v5" makes it call EvoGym's Pusher-v1 out of date
             warnings.simplefilter("ignore", DeprecationWarning)
-            self._env = gym.make(task, body=self.body, disable_env_checker=True)
+            self._env = gym.make(task, body=np.array(self.body), disable_env_checker=True)
         self._sim_env = self._env.unwrapped
         spec_steps = self._env.spec.max_episode_steps
         self.max_steps = int(max_steps or spec_steps)
@@ -148,6 +148,10 @@ class RobotEnv:
         if self.layout.num_points != self.graph.num_nodes:
             raise RuntimeError(f"simulator has {self.layout.num_points} robot points, "
                                f"BuildGraph {self.graph.num_nodes}")
+        features = _TASK_FEATURES.setdefault(task, (self.layout.pre, self.layout.post))
+        if features != (self.layout.pre, self.layout.post):
+            raise RuntimeError(f"{task}: {self.layout.pre} + {self.layout.post} task features "
+                               f"around the robot's positions, {features} for another body")
         self.num_actuators = self.graph.num_actuators
         self._materials = self.graph.node_materials[:, 1:].astype(np.float32)
         rest = self.graph.rest_positions()
@@ -224,20 +228,24 @@ class RobotEnv:
             self._env.close()
 
 
-@lru_cache(maxsize=64)
-def _layout_for(task: str, key: str) -> tuple[ObsLayout, int, int]:
-    from .morphology import body_from_hash
-    env = RobotEnv(task, body_from_hash(key))
-    try:
-        return env.layout, env.node_feature_dim, env.num_actuators
-    finally:
-        env.close()
+# task -> (pre, post): the task's own features before and after the robot's positions in its
+# observation, the same for every body; filled by the first RobotEnv of the task in this process
+_TASK_FEATURES: dict[str, tuple[int, int]] = {}
 
 
 def describe(task: str, body) -> tuple[ObsLayout, int, int]:
-    """(ObsLayout, node feature dim, number of actuators) of ``body`` on ``task``, cached."""
-    from .morphology import body_hash
-    return _layout_for(check_task(task), body_hash(check_body(body)))
+    """(ObsLayout, node feature dim, number of actuators) of ``body`` on ``task``.
+
+    The sizes come from ``build_graph`` (points, actuators) and the task's feature counts; an
+    EvoGym environment is built only for a task no RobotEnv of this process has seen yet.
+    """
+    body = as_body(body)
+    if check_task(task) not in _TASK_FEATURES:
+        RobotEnv(task, body).close()
+    pre, post = _TASK_FEATURES[task]
+    graph = build_graph(body)
+    return (ObsLayout(pre, graph.num_nodes, post), RobotEnv.LOCAL_FEATURES + pre + post,
+            graph.num_actuators)
 
 
 EDGE_SCALE = 1.0 / VOXEL_SIZE  # edge features are given to the GAT in voxel units

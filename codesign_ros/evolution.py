@@ -38,7 +38,7 @@ from .config import ConfigError, RunConfig, config_from_dict
 from .fsutil import atomic_write_bytes, atomic_write_json
 from .inheritance import map_weights
 from .leases import LeaseKey
-from .morphology import body_from_hash, body_hash, mutate, random_body
+from .morphology import Body, mutate, random_body
 from .policies import PolicyConfig, make_actor_critic
 from .ppo import PPOConfig, TrainResult, derive_seed, evaluation_seed, train_ppo
 from .simulation import LocalEnvs
@@ -47,7 +47,8 @@ from .wire import WireError, check_blob
 CHECKPOINT_VERSION = 1
 # Header keys of a trained robot's weights that let `python -m codesign_ros evaluate` replay the
 # evaluation that earned its fitness (the weights are the snapshot of that evaluation).
-REPLAY_KEYS = ("fitness", "eval_update", "eval_seed", "action_mode", "torch_threads")
+REPLAY_KEYS = ("fitness", "eval_update", "eval_seed", "action_mode", "episode_steps",
+               "torch_threads")
 _TAG_INIT, _TAG_BREED, _TAG_TRAIN, _TAG_WEIGHTS = 11, 12, 13, 14
 JOB_SCHEMA, RESULT_SCHEMA = "codesign_ros/job/2", "codesign_ros/result_meta/2"
 
@@ -92,7 +93,7 @@ class Job:
     robot_id: int
     task: str
     method: str
-    body: str
+    body: Body
     seed: int
     ppo: PPOConfig
     policy: dict
@@ -100,7 +101,7 @@ class Job:
     init_seed: int                 # seed of a fresh actor-critic
 
     @classmethod
-    def for_robot(cls, config: RunConfig, robot_id: int, body: str, job_id: str,
+    def for_robot(cls, config: RunConfig, robot_id: int, body: Body, job_id: str,
                   init_weights: bytes | None = None) -> Job:
         """Make robot ``robot_id``'s job in a run of ``config``.
 
@@ -119,7 +120,7 @@ class Job:
         """
         sha = None if self.init_weights is None else weights.data_sha256(self.init_weights)
         return {"schema": JOB_SCHEMA, "job_id": self.job_id, "robot_id": self.robot_id,
-                "task": self.task, "method": self.method, "body": self.body,
+                "task": self.task, "method": self.method, "body": self.body.key,
                 "seed": self.seed, "init_seed": self.init_seed,
                 "ppo": dataclasses.asdict(self.ppo), "policy": self.policy,
                 "init_sha256": sha, "lease_timeout_s": float(lease_timeout_s),
@@ -127,9 +128,14 @@ class Job:
 
     @classmethod
     def from_json(cls, payload: dict, init_weights: bytes | None = None) -> Job:
-        """Read the job of a (schema-checked) payload; ValueError/TypeError for bad PPO keys."""
+        """Read the job of a (schema-checked) payload.
+
+        ValueError (InvalidBodyError for its body) or TypeError for what the schema cannot
+        check: the body's validity, the PPO keys.
+        """
         return cls(job_id=payload["job_id"], robot_id=payload["robot_id"],
-                   task=payload["task"], method=payload["method"], body=payload["body"],
+                   task=payload["task"], method=payload["method"],
+                   body=Body.from_key(payload["body"]),
                    seed=payload["seed"], ppo=PPOConfig(**payload["ppo"]),
                    policy=payload["policy"], init_weights=init_weights,
                    init_seed=payload["init_seed"])
@@ -195,12 +201,12 @@ def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
     """
     if job.init_weights is not None:
         model = weights.from_bytes(job.init_weights)
-        if body_hash(model.body) != job.body:
+        if model.body != job.body:
             raise ValueError(f"job {job.job_id}: initial weights are for another body")
     else:
         cfg = dict(job.policy)
         cfg["hidden"] = tuple(cfg["hidden"])
-        model = make_actor_critic(job.method, body_from_hash(job.body), job.task,
+        model = make_actor_critic(job.method, job.body, job.task,
                                   PolicyConfig(**cfg), seed=job.init_seed)
     res: TrainResult = train_ppo(model, job.task, job.ppo, job.seed, on_eval=on_eval,
                                  should_stop=should_stop, make_envs=make_envs or LocalEnvs)
@@ -209,7 +215,8 @@ def train_job(job: Job, on_eval: Callable[[dict], None] | None = None,
     blob = weights.to_bytes(model, {
         "job_id": job.job_id, "robot_id": str(job.robot_id), "fitness": repr(res.fitness),
         "eval_update": res.best_update, "eval_seed": evaluation_seed(job.seed),
-        "action_mode": job.ppo.action_mode, "torch_threads": job.ppo.torch_threads})
+        "action_mode": job.ppo.action_mode, "episode_steps": job.ppo.episode_steps,
+        "torch_threads": job.ppo.torch_threads})
     return JobResult(job.job_id, job.robot_id, float(res.fitness), float(res.initial_return),
                      res.curve, res.env_steps, res.sim_steps, res.wall_time, blob)
 
@@ -293,8 +300,8 @@ class CoDesign:
             "finished": self.finished,
         })
 
-    def _new_robot(self, body: np.ndarray, parent: int | None) -> Robot:
-        key = body_hash(body)
+    def _new_robot(self, body: Body, parent: int | None) -> Robot:
+        key = body.key
         robot = Robot(self.next_id, key, parent, self.generation)
         robot.job_id = f"{self.config.seed}-{robot.id}"
         self.robots[robot.id] = robot
@@ -306,8 +313,8 @@ class CoDesign:
         rng = np.random.default_rng(derive_seed(self.config.seed, _TAG_INIT))
         n = min(self.config.population_size, self.config.budget)
         while len(self.population) < n:
-            body = random_body(self.config.body_shape, rng)
-            if body_hash(body) not in self.seen:
+            body = Body(random_body(self.config.body_shape, rng))
+            if body.key not in self.seen:
                 self.population.append(self._new_robot(body, None).id)
 
     # ---- jobs --------------------------------------------------------------------------------
@@ -325,16 +332,15 @@ class CoDesign:
         every robot of generation 0: fresh weights (``init_weights`` None).
         """
         cfg = self.config
-        init = None
+        init, body = None, Body.from_key(robot.body)
         if robot.parent is not None and cfg.method != "mlp":
             parent = self.robots[robot.parent]
             parent_model = weights.load(self.robot_dir() / f"{parent.id}.safetensors")
-            child = map_weights(parent_model, body_from_hash(parent.body),
-                                body_from_hash(robot.body), cfg.task,
+            child = map_weights(parent_model, Body.from_key(parent.body), body, cfg.task,
                                 seed=init_seed(cfg.seed, robot.id))
             init = weights.to_bytes(child, {"job_id": robot.job_id, "robot_id": str(robot.id),
                                             "parent": str(parent.id)})
-        return Job.for_robot(cfg, robot.id, robot.body, robot.job_id, init)
+        return Job.for_robot(cfg, robot.id, body, robot.job_id, init)
 
     def robot_blob(self, robot_id: int, generation: int) -> bytes:
         """Return a trained robot's weights, with what an evaluator needs in the header."""
@@ -344,7 +350,8 @@ class CoDesign:
             "robot_id": robot_id, "generation": generation, "fitness": repr(robot.fitness),
             "parent": "" if robot.parent is None else robot.parent, "run_seed": cfg.seed,
             "eval_seed": evaluation_seed(robot_seed(cfg.seed, robot_id)),
-            "action_mode": cfg.ppo.action_mode, "run_dir": str(self.out.resolve()),
+            "action_mode": cfg.ppo.action_mode, "episode_steps": cfg.ppo.episode_steps,
+            "run_dir": str(self.out.resolve()),
             "run_id": self.key.run_id if self.key is not None else ""})
 
     def saved_result(self, robot: Robot) -> dict | None:
@@ -464,10 +471,10 @@ class CoDesign:
             if len(children) == n_children:
                 break
             parent = survivors[int(rng.integers(len(survivors)))]
-            body = mutate(body_from_hash(parent.body), rng, cfg.mutation_rate,
+            body = mutate(Body.from_key(parent.body), rng, cfg.mutation_rate,
                           cfg.mutation_attempts, seen=self.seen)
             if body is not None:
-                children.append(self._new_robot(body, parent.id).id)
+                children.append(self._new_robot(Body(body), parent.id).id)
         if len(children) < n_children:
             raise RuntimeError("could not mutate enough new bodies: the body space is exhausted")
         self.population = [r.id for r in survivors] + children

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .morphology import ACTUATORS, EMPTY, MATERIALS, check_body
+from .morphology import ACTUATORS, EMPTY, MATERIALS, as_body
 
 VOXEL_SIZE = 0.1  # EvoGym's BenchmarkBase scales voxel units by this
 
@@ -164,7 +164,7 @@ def object_voxels(structure) -> tuple[np.ndarray, np.ndarray]:
 
 def build_graph(body) -> BodyGraph:
     """BuildGraph: the point-mass graph of ``body`` in simulator order (see module docstring)."""
-    body = check_body(body)
+    body = as_body(body).array
     node_cells, voxel_cells, voxel_corners_arr = _walk(body)
 
     sides = set()

@@ -41,7 +41,7 @@ import torch
 
 from .envs import describe
 from .graph import actuator_correspondence, build_graph, node_correspondence
-from .morphology import check_body
+from .morphology import as_body
 from .policies import ActorCritic, GATActorCritic, MLPActorCritic, make_actor_critic
 
 
@@ -110,8 +110,8 @@ def map_weights(parent_actor_critic: ActorCritic, parent_body, child_body, task:
     rows of new actuators (and new MLP input columns).
     """
     parent = parent_actor_critic
-    parent_body, child_body = check_body(parent_body), check_body(child_body)
-    if not np.array_equal(parent.body, parent_body):
+    parent_body, child_body = as_body(parent_body), as_body(child_body)
+    if parent.body != parent_body:
         raise ValueError("parent_body is not the body the parent actor-critic was built for")
     if parent_body.shape != child_body.shape:
         raise ValueError(f"parent and child bodies must share a grid: {parent_body.shape} vs "

@@ -107,6 +107,66 @@ def body_from_hash(key: str) -> np.ndarray:
     return arr
 
 
+class Body:
+    """A valid body, checked once where it enters (a config, a job, a file, a message).
+
+    ``Body(x)`` checks ``x`` (InvalidBodyError says what is wrong) and ``Body.from_key`` reads a
+    body_hash; after that the value travels as it is: everything that takes a body takes a
+    Body without checking it again. ``array`` is the read-only int64 array, ``key`` its
+    body_hash; NumPy reads a Body as its array.
+    """
+
+    __slots__ = ("array", "key")
+
+    def __init__(self, body):
+        if isinstance(body, Body):
+            array, key = body.array, body.key
+        else:
+            array = check_body(body).copy()
+            array.setflags(write=False)
+            key = body_hash(array)
+        object.__setattr__(self, "array", array)
+        object.__setattr__(self, "key", key)
+
+    @classmethod
+    def from_key(cls, key: str) -> Body:
+        """Return the body a body_hash names; InvalidBodyError for a bad key or body."""
+        return cls(body_from_hash(key))
+
+    def __setattr__(self, name, value):
+        raise AttributeError("a Body does not change")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.array.shape
+
+    def tolist(self) -> list[list[int]]:
+        return self.array.tolist()
+
+    def __getitem__(self, index):
+        return self.array[index]
+
+    def __array__(self, dtype=None, copy=None):
+        return self.array.astype(dtype) if dtype is not None else self.array.copy()
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Body) and other.key == self.key
+
+    def __hash__(self) -> int:
+        return hash(self.key)
+
+    def __repr__(self) -> str:
+        return f"Body({self.key!r})"
+
+    def __reduce__(self):  # copy, deepcopy: by key
+        return (Body.from_key, (self.key,))
+
+
+def as_body(body) -> Body:
+    """Return ``body`` if it is a Body, else check it once and make it one."""
+    return body if isinstance(body, Body) else Body(body)
+
+
 def random_body(shape: tuple[int, int] = (5, 5), rng: np.random.Generator | None = None,
                 max_attempts: int = 100_000) -> np.ndarray:
     """Sample a valid body as EvoGym's ``sample_robot``: every voxel drawn independently."""
@@ -131,7 +191,7 @@ def mutate(body, rng: np.random.Generator, mutation_rate: float = 0.1, num_attem
     Unlike EvoGym's GA, every attempt starts again from the parent instead of accumulating the
     rejected attempts' changes, so a child is always one mutation step away from its parent.
     """
-    parent = check_body(body)
+    parent = as_body(body).array
     if not 0.0 < mutation_rate <= 1.0:
         raise ValueError(f"mutation_rate must be in (0, 1], got {mutation_rate}")
     seen_keys = set(seen) if seen is not None else {body_hash(parent)}

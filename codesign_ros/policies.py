@@ -47,7 +47,7 @@ from torch import Tensor, nn
 from .envs import EDGE_SCALE, MATERIAL_CHANNELS, describe
 from .gat import FixedGraph, GATLayer, dense_gat, dense_gat_pair, reference_gat
 from .graph import build_graph
-from .morphology import check_body
+from .morphology import Body, as_body
 
 METHODS = ("gat-local", "gat-global", "mlp-transfer", "mlp")
 ACTOR_HEADS = ("rows", "shared")
@@ -206,7 +206,7 @@ class ActorCritic(nn.Module):
                  config: PolicyConfig):
         super().__init__()
         self.method, self.task, self.config = method, task, config
-        self.body = np.array(body, dtype=np.int64)
+        self.body: Body = as_body(body)
         self.num_actuators = num_actuators
         self.log_std = nn.Parameter(torch.full((num_actuators,), float(config.log_std_init)))
 
@@ -383,7 +383,7 @@ def make_actor_critic(method: str, body, task: str, config: PolicyConfig | None 
     in any process: they are drawn on one thread (see ``pinned_threads``).
     """
     check_method(method)
-    body = check_body(body)
+    body = as_body(body)
     config = config or PolicyConfig()
     layout, node_dim, num_act = describe(task, body)
     with torch.random.fork_rng(devices=[]), pinned_threads(1):

@@ -69,6 +69,8 @@ class PPOConfig:
     """PPO updates per robot (the per-robot budget is num_updates * num_steps * num_envs steps)"""
     eval_interval: int = 50
     """updates between deterministic evaluations"""
+    episode_steps: int = 0
+    """steps per episode, in training and in evaluations; 0: the task's own (max_episode_steps)"""
     normalize_reward: bool = True
     """scale rewards by a running std of the discounted return (VecNormalize)"""
     clip_value_loss: bool = True
@@ -87,6 +89,9 @@ class PPOConfig:
                      "num_updates", "eval_interval", "torch_threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ppo.{name} must be >= 1, got {getattr(self, name)}")
+        if int(self.episode_steps) < 0:
+            raise ValueError(f"ppo.episode_steps must be >= 0 (0: the task's own), got "
+                             f"{self.episode_steps}")
         if self.batch_size % self.num_minibatches:
             raise ValueError("ppo.num_steps * ppo.num_envs must be divisible by "
                              "ppo.num_minibatches")
@@ -148,7 +153,7 @@ def evaluate_policy(model: ActorCritic, seed: int, action_mode: str = "centered"
     on ``threads`` torch threads: exactly the evaluation training made when the seed, action
     mode and thread count are training's.
     """
-    env = LocalEnvs(EnvSpec(model.task, model.body.tolist(), 1, model.obs_kind, action_mode,
+    env = LocalEnvs(EnvSpec(model.task, model.body, 1, model.obs_kind, action_mode,
                             episode_steps))
     was_training = model.training
     model.eval()
@@ -167,7 +172,6 @@ def evaluation_seed(seed: int) -> int:
 
 def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
               on_eval: Callable[[dict], None] | None = None,
-              episode_steps: int | None = None,
               should_stop: Callable[[], bool] | None = None,
               make_envs: Callable[[EnvSpec], object] = LocalEnvs) -> TrainResult:
     """Train ``model`` in place with PPO on ``task``; the result depends only on ``seed``.
@@ -180,8 +184,8 @@ def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
     default; a remote simulator bridge gives the same result).
     """
     start = time.perf_counter()
-    n, b = cfg.num_steps, cfg.num_envs
-    body, kind = model.body.tolist(), ("graph" if model.obs_kind == "graph" else "flat")
+    n, b, episode_steps = cfg.num_steps, cfg.num_envs, cfg.episode_steps or None
+    body, kind = model.body, ("graph" if model.obs_kind == "graph" else "flat")
     with pinned_threads(cfg.torch_threads), contextlib.ExitStack() as closing:
         envs = make_envs(EnvSpec(task, body, b, kind, cfg.action_mode, episode_steps,
                                  reset_seed=seed))

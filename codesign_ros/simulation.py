@@ -13,12 +13,13 @@ remote trainer (``nodes/sim_client.RemoteEnvs``) and both give bit-identical res
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
 
 from .envs import RobotEnv
+from .morphology import Body, as_body
 
 OBS_KINDS = ("flat", "graph")
 
@@ -63,7 +64,7 @@ class EnvSpec:
     """Everything that defines a batch; what a remote trainer sends to open one."""
 
     task: str
-    body: list
+    body: Body                       # a Body, or anything Body() takes (checked here)
     num_envs: int
     obs_kind: str = "flat"
     action_mode: str = "centered"
@@ -71,10 +72,16 @@ class EnvSpec:
     reset_seed: int | None = None    # auto-reset seeds derive from it; None: no auto-reset
 
     def __post_init__(self):
+        object.__setattr__(self, "body", as_body(self.body))
         if self.obs_kind not in OBS_KINDS:
             raise ValueError(f"obs_kind must be one of {OBS_KINDS}, got {self.obs_kind!r}")
         if int(self.num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+
+    def to_json(self) -> dict:
+        """Return the spec as the bridge's ``open`` request carries it (its body as rows)."""
+        return {**{f.name: getattr(self, f.name) for f in fields(self)},
+                "body": self.body.tolist()}
 
 
 class LocalEnvs:
@@ -82,7 +89,7 @@ class LocalEnvs:
 
     def __init__(self, spec: EnvSpec):
         self.spec = spec
-        self.envs = [RobotEnv(spec.task, np.asarray(spec.body), spec.action_mode, spec.max_steps)
+        self.envs = [RobotEnv(spec.task, spec.body, spec.action_mode, spec.max_steps)
                      for _ in range(spec.num_envs)]
         self.episodes = [0] * spec.num_envs
         self.flats: list[np.ndarray | None] = [None] * spec.num_envs  # last raw observations

@@ -368,8 +368,8 @@ class RunViz:
         model = weights.load(self.out / "best.safetensors")
         return self.log_rollout(
             model, name="best", seed=evaluation_seed(robot_seed(best["seed"], best["id"])),
-            max_steps=max_steps, action_mode=config.get("ppo", {}).get("action_mode",
-                                                                       "centered"))
+            max_steps=max_steps or config.get("ppo", {}).get("episode_steps") or None,
+            action_mode=config.get("ppo", {}).get("action_mode", "centered"))
 
     def close(self) -> None:
         """Write out everything logged and close the file and viewer connection."""
@@ -387,7 +387,7 @@ class RunViz:
 def _play(rec, model, root: str, seed: int, max_steps, action_mode: str, dt: float) -> float:
     from .graph import VOXEL_SIZE
     from .simulation import DeterministicEpisode, EnvSpec, LocalEnvs
-    envs = LocalEnvs(EnvSpec(model.task, np.asarray(model.body).tolist(), 1, model.obs_kind,
+    envs = LocalEnvs(EnvSpec(model.task, model.body, 1, model.obs_kind,
                              action_mode, max_steps))
     env = envs.envs[0]
     gat = hasattr(model, "attention")

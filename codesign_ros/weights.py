@@ -14,7 +14,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from .fsutil import atomic_write_bytes
-from .morphology import body_from_hash, body_hash
+from .morphology import Body
 from .policies import ActorCritic, PolicyConfig, make_actor_critic
 
 FORMAT = "codesign_ros.actor_critic/1"
@@ -29,7 +29,7 @@ def to_bytes(model: ActorCritic, metadata: dict[str, str] | None = None) -> byte
         "format": FORMAT,
         "method": model.method,
         "task": model.task,
-        "body": body_hash(model.body),
+        "body": model.body.key,
         "policy_config": json.dumps(dataclasses.asdict(model.config)),
     }
     meta.update({k: str(v) for k, v in (metadata or {}).items()})
@@ -73,7 +73,7 @@ def from_bytes(data: bytes) -> ActorCritic:
         cfg = json.loads(meta["policy_config"])
         cfg["hidden"] = tuple(cfg["hidden"])
         config = PolicyConfig(**cfg)
-        model = make_actor_critic(meta["method"], body_from_hash(meta["body"]), meta["task"],
+        model = make_actor_critic(meta["method"], Body.from_key(meta["body"]), meta["task"],
                                   config)
         tensors = st_load(data)
         model.load_state_dict(tensors, strict=True)

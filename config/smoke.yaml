@@ -9,4 +9,5 @@ ppo:
   num_minibatches: 2
   update_epochs: 2
   num_updates: 2
-  eval_interval: 2   # evaluations at updates 0 and 2: full episodes are most of a smoke run
+  eval_interval: 2   # evaluations at updates 0 and 2
+  episode_steps: 50  # not Thrower-v0's 300: full-length evaluations were most of a smoke run

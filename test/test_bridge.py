@@ -1,6 +1,7 @@
 """The simulator bridge for real: EvoGym in its own process, driven over Fast DDS."""
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -46,7 +47,7 @@ def test_training_through_the_bridge_equals_training_in_process(bridge, ros_here
         for make_envs in (LocalEnvs, lambda spec: RemoteEnvs(client, spec, robot_id=1)):
             model = make_actor_critic(method, body, "Thrower-v0", PolicyConfig(**policy),
                                       seed=3)
-            res = train_ppo(model, "Thrower-v0", TINY, seed=11, episode_steps=40,
+            res = train_ppo(model, "Thrower-v0", replace(TINY, episode_steps=40), seed=11,
                             make_envs=make_envs)
             results.append((res.fitness, res.curve, res.sim_steps,
                             [p.detach().clone() for p in model.parameters()]))

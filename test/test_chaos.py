@@ -143,8 +143,10 @@ def test_twenty_kills_and_a_stranger_change_nothing(system, ros_here, tmp_path):
     assert len(accepted) == len(set(accepted)), accepted
     for role in chaos.roles:
         assert "Traceback" not in chaos.log(role), chaos.log(role)
-    # the stranger's garbage was seen, and dropped, by every kind of node
-    assert "dropped a result" in log and "dropped a progress message" in log
+    # the stranger's garbage was seen, and dropped, by every kind of node (the manager's
+    # counts are the last manager's, which ran under garbage too)
+    dropped = json.loads((out / "status.json").read_text())["dropped"]
+    assert dropped.get("malformed result", 0) > 0 and dropped.get("malformed heartbeat", 0) > 0
     assert "dropped job weights" in chaos.log("w1") + chaos.log("w2") + chaos.log("w3")
     assert "dropped" in chaos.log("sim1")
     expired = log.count("expired (")

@@ -45,8 +45,7 @@ def test_a_killed_worker_loses_no_robot(system, tmp_path):
     doomed.wait()
     system.start("rescuer", "trainer_worker", "worker_name:=rescuer")
     assert manager.wait(timeout=300) == 0, system.log("manager")
-    log = system.log("manager")
-    assert "expired" in log
+    assert json.loads((out / "status.json").read_text())["leases"]["expired"] >= 1
     lines = [json.loads(x) for x in (out / "generations.jsonl").read_text().splitlines()]
     ids = sorted({r["id"] for line in lines for r in line["robots"]})
     cfg = load_config(SMOKE)
@@ -68,6 +67,8 @@ def test_a_worker_stopped_mid_job_gives_its_lease_back(system, tmp_path):
     system.start("finisher", "trainer_worker", "worker_name:=finisher")
     # with a 600 s lease, finishing in time proves the job was released, not expired
     assert manager.wait(timeout=300) == 0, system.log("manager")
+    leases = json.loads((out / "status.json").read_text())["leases"]
+    assert leases["released"] >= 1 and leases["expired"] == 0
 
 
 def test_malformed_messages_are_dropped_and_the_run_completes(system, tmp_path):
@@ -182,7 +183,7 @@ def test_a_killed_manager_resumes_to_the_same_result(system, smoke_reference, tm
     first.wait()
     second = system.start("manager2", "evolution_manager", *params)
     assert second.wait(timeout=300) == 0, system.log("manager2")
-    assert "resumed" in system.log("manager2")
+    assert json.loads((out / "status.json").read_text())["resumed"]
     assert (single / "generations.jsonl").read_text() == (out / "generations.jsonl").read_text()
 
 
@@ -324,7 +325,7 @@ def test_a_full_disk_stops_the_manager_in_one_line_and_it_resumes(system, smoke_
         filler.unlink()
         second = system.start("manager2", "evolution_manager", *params)
         assert second.wait(timeout=300) == 0, system.log("manager2")
-        assert "resumed" in system.log("manager2")
+        assert json.loads((out / "status.json").read_text())["resumed"]
         assert (out / "generations.jsonl").read_text() == \
             (smoke_reference / "generations.jsonl").read_text()
     finally:

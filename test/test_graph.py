@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from conftest import PAPER_TASKS
 
-from codesign_ros.envs import RobotEnv
+from codesign_ros.envs import RobotEnv, describe
 from codesign_ros.graph import build_graph, node_correspondence
 from codesign_ros.morphology import mutate, random_body
 
@@ -83,3 +83,22 @@ def test_correspondence_accepts_bodies_as_well_as_graphs(rng):
     child = mutate(parent, rng)
     np.testing.assert_array_equal(node_correspondence(child, parent),
                                   node_correspondence(build_graph(child), build_graph(parent)))
+
+
+@pytest.mark.parametrize("task", [*PAPER_TASKS, "Walker-v0"])
+def test_describe_gives_a_live_environments_sizes_without_building_one(task, rng, monkeypatch):
+    from codesign_ros import envs
+    bodies = [random_body((5, 5), rng) for _ in range(6)]
+    live = []
+    for body in bodies[:3]:
+        env = RobotEnv(task, body)
+        live.append((env.layout, env.node_feature_dim, env.num_actuators))
+        env.close()
+    monkeypatch.setattr(envs.RobotEnv, "__init__", lambda *a, **k: pytest.fail("built an env"))
+    assert [describe(task, body) for body in bodies[:3]] == live
+    for body in bodies[3:]:  # bodies no environment was built for
+        layout, node_dim, actuators = describe(task, body)
+        graph = build_graph(body)
+        assert (layout.num_points, actuators) == (graph.num_nodes, graph.num_actuators)
+        assert (layout.pre, layout.post) == (live[0][0].pre, live[0][0].post)
+        assert node_dim == live[0][1]

@@ -3,7 +3,9 @@ import pytest
 
 from codesign_ros.morphology import (
     MATERIAL_PROBS,
+    Body,
     InvalidBodyError,
+    as_body,
     body_from_hash,
     body_hash,
     check_body,
@@ -66,3 +68,36 @@ def test_body_hash_round_trips_and_distinguishes_shapes():
     body = np.array([[3, 0, 1], [2, 4, 4]])
     assert np.array_equal(body_from_hash(body_hash(body)), body)
     assert body_hash(np.array([[3, 3]])) != body_hash(np.array([[3], [3]]))
+
+
+def test_a_body_is_checked_once_and_then_travels_as_one_value(rng, monkeypatch):
+    import copy
+
+    from codesign_ros import morphology
+    raw = random_body((4, 4), rng)
+    body = Body(raw)
+    assert body.key == body_hash(raw) and body.shape == (4, 4)
+    np.testing.assert_array_equal(np.asarray(body), raw)
+    with pytest.raises(ValueError):
+        body.array[0, 0] = 1  # read-only: a checked body cannot turn invalid
+    with pytest.raises(AttributeError):
+        body.key = "1x1:3"
+    raw[0, 0] = 9  # nor through the array it was made from
+    assert Body.from_key(body.key) == body and hash(Body.from_key(body.key)) == hash(body)
+    assert copy.deepcopy(body) == body and copy.copy(body) == body
+    with pytest.raises(InvalidBodyError, match="no actuator"):
+        Body([[1, 2]])
+    with pytest.raises(InvalidBodyError, match="not a body hash"):
+        Body.from_key("4x4:12")
+    # a Body is not checked again: as_body, build_graph, RobotEnv and the policies take it as is
+    from codesign_ros.envs import RobotEnv
+    from codesign_ros.graph import build_graph
+    from codesign_ros.policies import make_actor_critic
+
+    def no_second_check(_):
+        raise AssertionError("a Body was checked again")
+    monkeypatch.setattr(morphology, "validation_error", no_second_check)
+    assert as_body(body) is body
+    build_graph(body)
+    make_actor_critic("gat-local", body, "Walker-v0", seed=0)
+    RobotEnv("Walker-v0", body).close()

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from .. import weights
 from ..envs import SIM_DT, action_to_sim
-from ..morphology import body_from_hash
+from ..morphology import Body
 from ..simulation import DeterministicEpisode, EnvSpec, LocalEnvs
 from .bridge_display import LiveDisplay
 from .bridge_recordings import EvaluationRecordings, int_or_none
@@ -65,8 +65,9 @@ class EvaluationPlayer:
             try:
                 model = weights.from_bytes(blob).eval()
                 seed = self.eval_seed if self.eval_seed >= 0 else int(meta.get("eval_seed", 0))
-                envs = LocalEnvs(EnvSpec(meta["task"], body_from_hash(meta["body"]).tolist(), 1,
-                                         model.obs_kind, meta.get("action_mode", "centered")))
+                envs = LocalEnvs(EnvSpec(meta["task"], Body.from_key(meta["body"]), 1,
+                                         model.obs_kind, meta.get("action_mode", "centered"),
+                                         int(meta.get("episode_steps", 0)) or None))
                 self.current = Evaluation(model, meta, envs,
                                           DeterministicEpisode(model, envs, seed))
             except (ValueError, KeyError, RuntimeError) as exc:

@@ -157,7 +157,7 @@ def request_model(tensors: dict, envs: LocalEnvs):
         model = weights.from_bytes(blob.astype(np.uint8).tobytes())
     except weights.WeightsError as exc:
         raise ValueError(f"bad model: {exc}") from exc
-    if not np.array_equal(model.body, envs.envs[0].body) or model.task != envs.spec.task:
+    if model.body != envs.spec.body or model.task != envs.spec.task:
         raise ValueError("the model is for another robot or task than this session")
     if model.obs_kind != envs.spec.obs_kind:
         raise ValueError(f"the model reads {model.obs_kind} observations, the session "

@@ -24,6 +24,7 @@ from std_srvs.srv import Trigger
 
 from ..config import ConfigError, load_config
 from ..evolution import CoDesign, Job, JobResult
+from ..fsutil import atomic_write_json
 from ..leases import LeaseBook
 from ..policies import METHODS
 from ..viz import RunViz, parse_mode
@@ -70,6 +71,7 @@ class EvolutionManager(Node):
         self.finished, self.exit_code = False, 0
         self.broken = False   # a write to the run folder failed: stop, and write nothing more
         self.dropped: Counter[str] = Counter()   # messages not taken, by reason (in the status)
+        self.lease_events: Counter[str] = Counter()  # leases expired / given back (in the status)
         self.max_blob = int(p["max_blob_bytes"])
         self.exit_when_done = bool(p["exit_when_done"])
         cfg = load_config(p["config"] or None, task=p["task"], method=p["method"],
@@ -221,6 +223,7 @@ class EvolutionManager(Node):
         job_id, token = beat["job_id"], beat["lease_token"]
         if beat["state"] == "released":
             if self.book.release(job_id, token):
+                self.lease_events["released"] += 1
                 self.get_logger().info(f"{beat['worker']} gave job {job_id} back")
             return
         if not self.book.heartbeat(job_id, token, beat["worker"]) and \
@@ -286,6 +289,7 @@ class EvolutionManager(Node):
 
     def _expire(self) -> None:
         for lease in self.book.expire():
+            self.lease_events["expired"] += 1
             who = f"worker {lease.worker}" if lease.claimed else "never claimed"
             self.get_logger().warning(f"lease of job {lease.job_id} expired ({who}); back in "
                                       "the queue")
@@ -295,28 +299,39 @@ class EvolutionManager(Node):
         self._publish_status()
 
     def _publish_status(self) -> None:
+        status = self._status()
+        if status["waiting_for_workers"] and status["idle_s"] >= 30 and \
+                int(status["idle_s"]) % 30 == 0:
+            self.get_logger().warning(f"waiting for workers: no trainer worker has taken a job "
+                                      f"for {status['idle_s']:.0f} s ({len(status['queued'])} "
+                                      "queued)")
+        self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
+
+    def _status(self) -> dict:
+        """Return this manager's state and counts (the status message, and status.json)."""
         waiting = bool(self.book.queue) and not self.book.leases
         idle = time.monotonic() - self.last_lease
         state = ("finished" if self.run.finished else
                  "waiting for workers" if waiting else "training")
-        if waiting and idle >= 30 and int(idle) % 30 == 0:
-            self.get_logger().warning(f"waiting for workers: no trainer worker has taken a job "
-                                      f"for {idle:.0f} s ({len(self.book.queue)} queued)")
-        status = {
+        return {
             "state": state,
             "generation": self.run.generation, "robots_trained": self.run.robots_trained,
             "budget": self.run.config.budget, "finished": self.run.finished,
             "queued": list(self.book.queue), "leased": sorted(self.book.leases),
             "waiting_for_workers": waiting, "run_id": self.key.run_id,
             "dropped": dict(sorted(self.dropped.items())),
+            "leases": {"expired": self.lease_events["expired"],
+                       "released": self.lease_events["released"]},
+            "resumed": self.run.resumed,
             "idle_s": round(idle, 1) if waiting else 0.0,
         }
-        self.pub_status.publish(String(data=json.dumps(status, sort_keys=True)))
 
     def close(self) -> None:
         if not self.broken:
             try:
                 self.run.save()
+                # what this manager saw, for whoever looks afterwards (the topic is gone then)
+                atomic_write_json(self.run.out / "status.json", self._status())
             except OSError as exc:
                 self.get_logger().error(f"cannot save the run folder {self.run.out}: {exc}")
         self.viz.close()

@@ -11,7 +11,6 @@ import itertools
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import asdict
 
 import numpy as np
 import torch
@@ -127,7 +126,7 @@ class RemoteEnvs:
         self.session = uuid.uuid4().hex
         self.seq = 0
         self.num_envs = spec.num_envs
-        reply, _ = self._call("open", {"spec": asdict(spec), "robot_id": robot_id}, {})
+        reply, _ = self._call("open", {"spec": spec.to_json(), "robot_id": robot_id}, {})
         self.num_actuators = reply["num_actuators"]
 
     def _call(self, op: str, extra: dict, tensors: dict):
