@@ -6,6 +6,11 @@ denominator is the time spent inside the very ``sim.step()`` calls that training
 physics' cost depends on the actions, so a replay with other actions would not be the same
 work), timed by wrapping EvoSim.step; the ratio is what a user pays beyond the physics.
 
+Robots per core-hour at the paper's budget (1000 updates of 4 x 128 steps, an evaluation
+episode every 50 updates: 21 of them) are extrapolated from the run measured here, at its cost
+per simulator step, training's and evaluations' steps alike (one robot trains on one core:
+``torch_threads`` 1). The floor is the same count of steps at the bare simulator's cost.
+
     python bench/bench_ppo.py [--updates 50] [--task Thrower-v0]
 """
 from __future__ import annotations
@@ -30,6 +35,17 @@ BODY = np.array([[3, 3, 3, 3, 3],
 
 # the controllers timed: the MLP, and the GAT with each actor head (gat-local: the paper's rows)
 CONTROLLERS = {"mlp": {}, "gat-local": {}, "gat-local/shared": {"actor_head": "shared"}}
+PAPER = PPOConfig()  # the defaults are the paper's PPO budget: 1000 updates x 512 steps
+
+
+def paper_sim_steps(task: str, cfg: PPOConfig = PAPER) -> int:
+    """Return the simulator steps of one robot at ``cfg``'s budget (updates, evaluations)."""
+    from codesign_ros.envs import RobotEnv
+    env = RobotEnv(task, BODY)
+    episode = cfg.episode_steps or env.max_steps
+    env.close()
+    evaluations = cfg.num_updates // cfg.eval_interval + 1  # at update 0, every interval
+    return cfg.num_updates * cfg.batch_size + evaluations * episode
 
 
 class SimStepTimer:
@@ -64,9 +80,10 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = PPOConfig(num_updates=args.updates)
+    paper_steps = paper_sim_steps(args.task)
     out = {
         "machine": f"{platform.node()} {platform.machine()}, torch {torch.__version__}, 1 thread",
-        "task": args.task, "updates": args.updates,
+        "task": args.task, "updates": args.updates, "paper_sim_steps": paper_steps,
     }
     for method, policy in CONTROLLERS.items():
         model = make_actor_critic(method.split("/")[0], BODY, args.task, PolicyConfig(**policy),
@@ -79,12 +96,19 @@ def main(argv=None) -> dict:
         out[f"{method}_sim_s"] = round(timer.seconds, 2)
         out[f"{method}_sim_ms_per_step"] = round(1000 * timer.seconds / res.sim_steps, 3)
         out[f"{method}_ratio"] = round(res.wall_time / timer.seconds, 3)
+        per_step = res.wall_time / res.sim_steps
+        out[f"{method}_robots_per_core_hour"] = round(3600 / (per_step * paper_steps), 3)
+        out[f"{method}_floor_robots_per_core_hour"] = round(
+            3600 / (timer.seconds / res.sim_steps * paper_steps), 3)
     return out
 
 
 if __name__ == "__main__":
     r = main()
     print(json.dumps(r, indent=1))
-    print(f"PPO wall / bare sim on {r['task']}:  MLP {r['mlp_ratio']:.3f} (target <= 1.15)   "
-          f"GAT rows {r['gat-local_ratio']:.3f}, GAT shared {r['gat-local/shared_ratio']:.3f} "
-          f"(target <= 1.3)")
+    print(f"PPO wall / bare sim on {r['task']}:  MLP {r['mlp_ratio']:.3f} (target <= 1.10)   "
+          f"GAT rows {r['gat-local_ratio']:.3f} (target <= 1.20), GAT shared "
+          f"{r['gat-local/shared_ratio']:.3f}")
+    print(f"robots per core-hour at the paper's budget, GAT rows: "
+          f"{r['gat-local_robots_per_core_hour']:.2f} (target >= 2.5; floor "
+          f"{r['gat-local_floor_robots_per_core_hour']:.2f})")

@@ -23,7 +23,8 @@ import bench_workers  # noqa: E402
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--updates", type=int, default=20, help="PPO updates of bench_ppo")
+    ap.add_argument("--updates", type=int, default=50,
+                    help="PPO updates of bench_ppo (the paper-budget row extrapolates from them)")
     args = ap.parse_args()
     print(f"machine: {platform.node()}, {platform.machine()}, {os.cpu_count()} cores "
           f"({len(os.sched_getaffinity(0))} available), Python {platform.python_version()}",
@@ -38,11 +39,16 @@ def main():
     }
     r = results
     rows = [
-        ("PPO wall / bare sim, MLP (Thrower-v0)", r["ppo"]["mlp_ratio"], "<= 1.15"),
+        ("PPO wall / bare sim, MLP (Thrower-v0)", r["ppo"]["mlp_ratio"], "<= 1.10"),
         ("PPO wall / bare sim, GAT rows head (Thrower-v0)", r["ppo"]["gat-local_ratio"],
-         "<= 1.3"),
+         "<= 1.20"),
         ("PPO wall / bare sim, GAT shared head (Thrower-v0)",
-         r["ppo"]["gat-local/shared_ratio"], "<= 1.3"),
+         r["ppo"]["gat-local/shared_ratio"], ""),
+        ("robots / core-hour, paper budget, GAT rows", r["ppo"]["gat-local_robots_per_core_hour"],
+         f">= 2.5 (floor {r['ppo']['gat-local_floor_robots_per_core_hour']:.2f}; "
+         f"from {args.updates} updates)"),
+        ("robots / core-hour, paper budget, MLP", r["ppo"]["mlp_robots_per_core_hour"],
+         f"floor {r['ppo']['mlp_floor_robots_per_core_hour']:.2f}"),
     ]
     for b in (4, 128, 512):
         g = r["gat"][f"batch_{b}"]

@@ -101,12 +101,13 @@ class Job:
     init_seed: int                 # seed of a fresh actor-critic
 
     @classmethod
-    def for_robot(cls, config: RunConfig, robot_id: int, body: Body, job_id: str,
+    def for_robot(cls, config: RunConfig, robot_id: int, body: Body | str, job_id: str,
                   init_weights: bytes | None = None) -> Job:
-        """Make robot ``robot_id``'s job in a run of ``config``.
+        """Make robot ``robot_id``'s job in a run of ``config``; ``body`` may be its body_hash.
 
         Its seeds come from (run seed, robot id) alone.
         """
+        body = body if isinstance(body, Body) else Body.from_key(body)
         return cls(job_id=job_id, robot_id=robot_id, task=config.task, method=config.method,
                    body=body, seed=robot_seed(config.seed, robot_id), ppo=config.ppo,
                    policy=dataclasses.asdict(config.policy), init_weights=init_weights,

@@ -3,7 +3,7 @@
 #   1. Debian packages (EvoGym's build needs cmake, a C++ compiler and the GL/X headers)
 #   2. a project virtual environment (.venv) with the pinned wheels of requirements.txt
 #   3. EvoGym 2.0.0 built from PyPI's sdist with pybind11 2.13.6 headers and numpy 2,
-#      cached as a wheel under .cache/wheels (built once, rebuilt only when missing)
+#      cached as a wheel for this user (built once per recipe, shared by every clone)
 #   4. codesign_ros itself, installed in editable mode
 # A stamp in .venv records what was installed; a second run with the same inputs does nothing.
 set -euo pipefail
@@ -12,7 +12,8 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 PYTHON="${PYTHON:-python3.11}"
 VENV="$ROOT/.venv"
-CACHE="$ROOT/.cache"
+# the EvoGym wheel cache, like pip's own: per user, shared by every clone on this machine
+CACHE="${CODESIGN_ROS_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/codesign_ros}"
 EVOGYM_VERSION=2.0.0
 PYBIND11_VERSION=2.13.6
 
@@ -56,11 +57,13 @@ PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 
 # --- 3. EvoGym, patched and cached --------------------------------------------------------
 pytag="$("$VENV/bin/python" -c 'import sys; print(f"cp{sys.version_info.major}{sys.version_info.minor}")')"
-mkdir -p "$CACHE/wheels"
-wheel="$(ls "$CACHE"/wheels/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl 2>/dev/null | head -n1 || true)"
+# the wheels of one build recipe (this section of the script) live in a folder of their own
+recipe="$(sed -n '/^# --- 3\. EvoGym/,/^# --- 4\./p' "$ROOT/scripts/setup_env.sh" | sha256sum | cut -c1-16)"
+WHEELS="$CACHE/evogym-$recipe"
+wheel="$(ls "$WHEELS"/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl 2>/dev/null | head -n1 || true)"
 if [ -z "$wheel" ]; then
-  log "building EvoGym $EVOGYM_VERSION for $pytag (once; cached in .cache/wheels)"
-  src="$CACHE/src"; rm -rf "$src"; mkdir -p "$src"
+  log "building EvoGym $EVOGYM_VERSION for $pytag (once; cached in $WHEELS)"
+  src="$(mktemp -d)"; built="$src/wheels"
   "${PIP[@]}" download --no-deps --no-binary :all: --ignore-requires-python \
       "evogym==$EVOGYM_VERSION" "pybind11==$PYBIND11_VERSION" -d "$src"
   tar -xzf "$src/evogym-$EVOGYM_VERSION.tar.gz" -C "$src"
@@ -75,8 +78,13 @@ if [ -z "$wheel" ]; then
          -e 's/"numpy<2.0.0"/"numpy"/' "$ev/pyproject.toml"
   grep -q '"numpy<2' "$ev/pyproject.toml" && { echo "evogym pyproject patch failed" >&2; exit 1; }
   # Build with the system cmake (3.25): the cmake 4 wheel rejects the sdist's old minimum.
-  PATH="/usr/bin:$PATH" "${PIP[@]}" wheel --no-deps --no-build-isolation "$ev" -w "$CACHE/wheels"
-  wheel="$(ls "$CACHE"/wheels/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl | head -n1)"
+  PATH="/usr/bin:$PATH" "${PIP[@]}" wheel --no-deps --no-build-isolation "$ev" -w "$built"
+  mkdir -p "$WHEELS"
+  for w in "$built"/*.whl; do  # into place whole: a clone set up at the same time sees it or not
+    name="$(basename "$w")"
+    cp "$w" "$WHEELS/.$name.tmp" && mv "$WHEELS/.$name.tmp" "$WHEELS/$name"
+  done
+  wheel="$(ls "$WHEELS"/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl | head -n1)"
   rm -rf "$src"
 fi
 "${PIP[@]}" install --no-deps --force-reinstall "$wheel"
