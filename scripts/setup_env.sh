@@ -45,11 +45,14 @@ if [ ! -x "$VENV/bin/python" ]; then
   log "creating $VENV with $($PYTHON --version)"
   "$PYTHON" -m venv "$VENV"
 fi
+# --no-compile: Python compiles what is imported when it is first imported, instead of every
+# module of every wheel now (torch alone: 22 s of set-up instead of 7)
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
+INSTALL=(install --no-compile)
 # torch first, alone: the CPU build of 2.13.0 lies on this machine's disk; asking for it by
 # exact version keeps pip from resolving a multi-GB CUDA build.
-"${PIP[@]}" install "torch==2.13.0"
-"${PIP[@]}" install -r requirements.txt
+"${PIP[@]}" "${INSTALL[@]}" "torch==2.13.0"
+"${PIP[@]}" "${INSTALL[@]}" -r requirements.txt
 # Rerun's Viewer sends usage analytics unless this user opted out; rerun-sdk 0.41 reads no
 # environment variable that turns them off, only this per-user setting
 # ($XDG_CONFIG_HOME/rerun/analytics.json). codesign_ros.viz sets it again before it logs.
@@ -57,8 +60,9 @@ PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 
 # --- 3. EvoGym, patched and cached --------------------------------------------------------
 pytag="$("$VENV/bin/python" -c 'import sys; print(f"cp{sys.version_info.major}{sys.version_info.minor}")')"
-# the wheels of one build recipe (this section of the script) live in a folder of their own
-recipe="$(sed -n '/^# --- 3\. EvoGym/,/^# --- 4\./p' "$ROOT/scripts/setup_env.sh" | sha256sum | cut -c1-16)"
+# the wheels of one build recipe (this section of the script, to the build's end) live in a
+# folder of their own
+recipe="$(sed -n '/^# --- 3\. EvoGym/,/^fi$/p' "$ROOT/scripts/setup_env.sh" | sha256sum | cut -c1-16)"
 WHEELS="$CACHE/evogym-$recipe"
 wheel="$(ls "$WHEELS"/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl 2>/dev/null | head -n1 || true)"
 if [ -z "$wheel" ]; then
@@ -87,10 +91,10 @@ if [ -z "$wheel" ]; then
   wheel="$(ls "$WHEELS"/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl | head -n1)"
   rm -rf "$src"
 fi
-"${PIP[@]}" install --no-deps --force-reinstall "$wheel"
+"${PIP[@]}" "${INSTALL[@]}" --no-deps --force-reinstall "$wheel"
 
 # --- 4. codesign_ros ----------------------------------------------------------------------
-"${PIP[@]}" install --no-deps --no-build-isolation -e .
+"${PIP[@]}" "${INSTALL[@]}" --no-deps --no-build-isolation -e .
 "$VENV/bin/python" -c "import evogym, torch, torch_geometric, rclpy, codesign_ros" \
   || { echo "set-up finished but an import fails" >&2; exit 1; }
 echo "$want" > "$STAMP"
