@@ -45,10 +45,17 @@ if [ ! -x "$VENV/bin/python" ]; then
   log "creating $VENV with $($PYTHON --version)"
   "$PYTHON" -m venv "$VENV"
 fi
-# --no-compile: Python compiles what is imported when it is first imported, instead of every
-# module of every wheel now (torch alone: 22 s of set-up instead of 7)
+# pip byte-compiles each wheel on one core; the wheels are compiled once at the end on all
+# cores instead (compile_all below): torch alone took 22 s of pip, now 7 s and 9 s of
+# compileall. Compiled they must be: with PYTHONDONTWRITEBYTECODE set, as on this machine, every
+# process would compile every module it imports again.
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 INSTALL=(install --no-compile)
+compile_all() {
+  # a few files in some wheels are not Python 3.11 (pip skips them too), hence no exit status
+  "$VENV/bin/python" -m compileall -q -j 0 "$("$VENV/bin/python" -c \
+      'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null || true
+}
 # torch first, alone: the CPU build of 2.13.0 lies on this machine's disk; asking for it by
 # exact version keeps pip from resolving a multi-GB CUDA build.
 "${PIP[@]}" "${INSTALL[@]}" "torch==2.13.0"
@@ -95,6 +102,7 @@ fi
 
 # --- 4. codesign_ros ----------------------------------------------------------------------
 "${PIP[@]}" "${INSTALL[@]}" --no-deps --no-build-isolation -e .
+compile_all
 "$VENV/bin/python" -c "import evogym, torch, torch_geometric, rclpy, codesign_ros" \
   || { echo "set-up finished but an import fails" >&2; exit 1; }
 echo "$want" > "$STAMP"
