@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -14,7 +16,7 @@ WALKER = np.array([[3, 3, 3, 3, 3],
                    [3, 3, 0, 3, 3]])
 
 TINY = PPOConfig(num_steps=16, num_envs=2, num_minibatches=2, update_epochs=1, num_updates=2,
-                 eval_interval=1)
+                 eval_interval=1, episode_steps=50)
 
 
 def test_the_same_seed_gives_the_same_training():
@@ -38,7 +40,11 @@ def test_fitness_is_the_best_evaluation_and_counts_every_sim_step():
     assert res.initial_return == res.curve[0]["eval_return"]
     assert [c["update"] for c in res.curve] == [0, 1, 2]
     assert res.env_steps == 2 * 16 * 2
-    assert res.sim_steps == res.env_steps + 3 * 300  # three full Thrower-v0 episodes
+    assert res.sim_steps == res.env_steps + 3 * 50  # three evaluation episodes of 50 steps
+    # and without episode_steps an episode is the task's own: Thrower-v0's 300 steps
+    full = train_ppo(make_actor_critic("mlp", WALKER, "Thrower-v0", seed=0), "Thrower-v0",
+                     replace(TINY, num_updates=1, eval_interval=2, episode_steps=0), seed=0)
+    assert full.sim_steps == full.env_steps + 2 * 300
 
 
 @pytest.mark.parametrize("method", ["mlp", "gat-local"])
@@ -52,7 +58,7 @@ def test_the_model_ends_with_the_weights_of_its_best_evaluation(method):
         snapshots[entry["update"]] = {k: v.clone() for k, v in model.state_dict().items()}
 
     cfg = PPOConfig(num_steps=16, num_envs=2, num_minibatches=2, update_epochs=2,
-                    num_updates=6, eval_interval=1, learning_rate=3e-3)
+                    num_updates=6, eval_interval=1, learning_rate=3e-3, episode_steps=100)
     res = train_ppo(model, "Thrower-v0", cfg, seed=4, on_eval=keep)
     returns = {c["update"]: c["eval_return"] for c in res.curve}
     assert returns[res.best_update] == res.fitness == max(returns.values())
@@ -63,7 +69,7 @@ def test_the_model_ends_with_the_weights_of_its_best_evaluation(method):
     # and they are not simply the last weights: the snapshots differ from update to update
     assert not torch.equal(snapshots[6]["log_std"], snapshots[0]["log_std"])
     from codesign_ros.ppo import evaluate_policy, evaluation_seed
-    assert evaluate_policy(model, evaluation_seed(4))[0] == res.fitness
+    assert evaluate_policy(model, evaluation_seed(4), episode_steps=100)[0] == res.fitness
 
 
 @pytest.mark.parametrize("kw, why", [

@@ -71,7 +71,7 @@ def recorded(tmp_path_factory, robot):
         os.environ.pop("ROS_DOMAIN_ID") if old is None else os.environ.update(ROS_DOMAIN_ID=old)
         system.stop_all()
     path = tmp / "rec" / "gen0002-robot0005.mcap"
-    assert f"recorded to {path}" in system.log("bridge"), system.log("bridge")
+    assert path.is_file(), system.log("bridge")  # where the bridge was told to record
     return path, read_recording(path)
 
 
