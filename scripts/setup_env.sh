@@ -11,7 +11,11 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 PYTHON="${PYTHON:-python3.11}"
-VENV="$ROOT/.venv"
+VENV="${CODESIGN_ROS_VENV:-$ROOT/.venv}"   # another folder: a second environment
+# opt-in compiler flags for EvoGym's build, e.g. "-O3 -march=native" (bench/bench_sim_build.py
+# measures what they give). Off by default: other flags may round otherwise, and then runs on
+# unlike machines stop being bit-identical.
+EVOGYM_CXXFLAGS="${CODESIGN_ROS_EVOGYM_CXXFLAGS:-}"
 # the EvoGym wheel cache, like pip's own: per user, shared by every clone on this machine
 CACHE="${CODESIGN_ROS_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/codesign_ros}"
 EVOGYM_VERSION=2.0.0
@@ -34,7 +38,7 @@ if ((${#missing[@]})); then
 fi
 
 # --- 2. virtual environment ---------------------------------------------------------------
-stamp_inputs() { cat requirements.txt scripts/setup_env.sh setup.py; }
+stamp_inputs() { cat requirements.txt scripts/setup_env.sh setup.py; echo "$EVOGYM_CXXFLAGS"; }
 want="$(stamp_inputs | sha256sum | cut -d' ' -f1)"
 STAMP="$VENV/.codesign_ros-installed"
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && [ -x "$VENV/bin/python" ]; then
@@ -69,7 +73,8 @@ compile_all() {
 pytag="$("$VENV/bin/python" -c 'import sys; print(f"cp{sys.version_info.major}{sys.version_info.minor}")')"
 # the wheels of one build recipe (this section of the script, to the build's end) live in a
 # folder of their own
-recipe="$(sed -n '/^# --- 3\. EvoGym/,/^fi$/p' "$ROOT/scripts/setup_env.sh" | sha256sum | cut -c1-16)"
+recipe="$( (sed -n '/^# --- 3\. EvoGym/,/^fi$/p' "$ROOT/scripts/setup_env.sh"
+            [ -z "$EVOGYM_CXXFLAGS" ] || echo "CXXFLAGS=$EVOGYM_CXXFLAGS") | sha256sum | cut -c1-16)"
 WHEELS="$CACHE/evogym-$recipe"
 wheel="$(ls "$WHEELS"/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl 2>/dev/null | head -n1 || true)"
 if [ -z "$wheel" ]; then
@@ -89,7 +94,9 @@ if [ -z "$wheel" ]; then
          -e 's/"numpy<2.0.0"/"numpy"/' "$ev/pyproject.toml"
   grep -q '"numpy<2' "$ev/pyproject.toml" && { echo "evogym pyproject patch failed" >&2; exit 1; }
   # Build with the system cmake (3.25): the cmake 4 wheel rejects the sdist's old minimum.
-  PATH="/usr/bin:$PATH" "${PIP[@]}" wheel --no-deps --no-build-isolation "$ev" -w "$built"
+  flags=(); [ -z "$EVOGYM_CXXFLAGS" ] || flags=(env CXXFLAGS="$EVOGYM_CXXFLAGS")
+  PATH="/usr/bin:$PATH" "${flags[@]}" "${PIP[@]}" wheel --no-deps --no-build-isolation "$ev" \
+      -w "$built"
   mkdir -p "$WHEELS"
   for w in "$built"/*.whl; do  # into place whole: a clone set up at the same time sees it or not
     name="$(basename "$w")"
