@@ -41,15 +41,17 @@ import uuid
 import warnings
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
 import torch
 
 from .envs import SIM_DT
 from .morphology import EMPTY, FIXED, MATERIAL_RGBA, body_from_hash
-from .plots import METHOD_COLORS, METHOD_LABELS
+
+if TYPE_CHECKING:  # imported where used: Rerun and matplotlib (plots) cost a node ~1 s to start
+    import rerun as rr
+    import rerun.blueprint as rrb
 
 MODES = ("off", "save", "spawn", "connect")
 URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
@@ -102,6 +104,7 @@ def parse_mode(value: str) -> tuple[str, str | None]:
 
 def open_stream(recording_id: str, mode: str, rrd: Path | None, url: str | None):
     """Open a RecordingStream writing to ``rrd`` and, for spawn/connect, streaming to a viewer."""
+    import rerun as rr
     if mode not in MODES or mode == "off":
         raise ValueError(f"mode must be one of {', '.join(MODES[1:])}, got {mode!r}")
     disable_analytics()
@@ -163,6 +166,7 @@ def voxel_mesh(materials: np.ndarray, polygons: np.ndarray, offset=(0.0, 0.0)) -
 
     materials [V], polygons [V, 4, 2] (TL TR BR BL, as RobotEnv.scene gives them).
     """
+    import rerun as rr
     v = len(materials)
     pos = np.zeros((4 * v, 3), dtype=np.float32)
     pos[:, :2] = np.asarray(polygons, dtype=np.float64).reshape(-1, 2) + np.asarray(offset)
@@ -187,6 +191,7 @@ def attention_lines(positions: np.ndarray, edge_index: np.ndarray, alpha: np.nda
 
     positions [N, 2] world, edge_index [2, E] (source j, target i), alpha [E].
     """
+    import rerun as rr
     src, dst = np.asarray(edge_index)
     alpha = np.asarray(alpha, dtype=np.float64)
     indegree = np.bincount(dst, minlength=len(positions))
@@ -201,6 +206,7 @@ def attention_lines(positions: np.ndarray, edge_index: np.ndarray, alpha: np.nda
 
 def blueprint(population_eye: tuple[float, float, float] | None,
                track: str | None) -> rrb.Blueprint:
+    import rerun.blueprint as rrb
     down = dict(kind=rrb.components.Eye3DKind.Orbital, eye_up=[0.0, 1.0, 0.0])
     pop_eye = None
     if population_eye is not None:
@@ -269,6 +275,9 @@ class RunViz:
         """
         if self.rec is None:
             return
+        import rerun as rr
+
+        from .plots import METHOD_COLORS, METHOD_LABELS
         rec, g = self.rec, int(report["generation"])
         rec.reset_time()
         rec.set_time("generation", sequence=g)
@@ -385,6 +394,8 @@ class RunViz:
 
 
 def _play(rec, model, root: str, seed: int, max_steps, action_mode: str, dt: float) -> float:
+    import rerun as rr
+
     from .graph import VOXEL_SIZE
     from .simulation import DeterministicEpisode, EnvSpec, LocalEnvs
     envs = LocalEnvs(EnvSpec(model.task, model.body, 1, model.obs_kind,
