@@ -19,6 +19,7 @@ import argparse
 import json
 import platform
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -33,8 +34,13 @@ BODY = np.array([[3, 3, 3, 3, 3],
                  [3, 3, 0, 3, 3]])
 
 
-# the controllers timed: the MLP, and the GAT with each actor head (gat-local: the paper's rows)
-CONTROLLERS = {"mlp": {}, "gat-local": {}, "gat-local/shared": {"actor_head": "shared"}}
+# the runs timed, name -> (method, policy settings, ppo.task_layer): the MLP and the GAT with
+# each actor head (gat-local: the paper's rows) on the exact task layer, and the lever's
+# baseline: the MLP and the GAT on EvoGym's own task classes
+RUNS = {"mlp": ("mlp", {}, "exact"), "gat-local": ("gat-local", {}, "exact"),
+        "gat-local/shared": ("gat-local", {"actor_head": "shared"}, "exact"),
+        "mlp@evogym": ("mlp", {}, "evogym"), "gat-local@evogym": ("gat-local", {}, "evogym")}
+LAYER_BASELINES = [name for name in RUNS if "@" in name]
 PAPER = PPOConfig()  # the defaults are the paper's PPO budget: 1000 updates x 512 steps
 
 
@@ -81,25 +87,31 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     cfg = PPOConfig(num_updates=args.updates)
     paper_steps = paper_sim_steps(args.task)
+    trained = {}  # name -> (evaluation curve, final weights)
     out = {
         "machine": f"{platform.node()} {platform.machine()}, torch {torch.__version__}, 1 thread",
         "task": args.task, "updates": args.updates, "paper_sim_steps": paper_steps,
     }
-    for method, policy in CONTROLLERS.items():
-        model = make_actor_critic(method.split("/")[0], BODY, args.task, PolicyConfig(**policy),
-                                  seed=0)
+    for name, (method, policy, layer) in RUNS.items():
+        model = make_actor_critic(method, BODY, args.task, PolicyConfig(**policy), seed=0)
         with SimStepTimer() as timer:
-            res = train_ppo(model, args.task, cfg, seed=0)
+            res = train_ppo(model, args.task, replace(cfg, task_layer=layer), seed=0)
         assert timer.calls == res.sim_steps
-        out[f"{method}_sim_steps"] = res.sim_steps
-        out[f"{method}_wall_s"] = round(res.wall_time, 2)
-        out[f"{method}_sim_s"] = round(timer.seconds, 2)
-        out[f"{method}_sim_ms_per_step"] = round(1000 * timer.seconds / res.sim_steps, 3)
-        out[f"{method}_ratio"] = round(res.wall_time / timer.seconds, 3)
+        out[f"{name}_sim_steps"] = res.sim_steps
+        out[f"{name}_wall_s"] = round(res.wall_time, 2)
+        out[f"{name}_sim_s"] = round(timer.seconds, 2)
+        out[f"{name}_sim_ms_per_step"] = round(1000 * timer.seconds / res.sim_steps, 3)
+        out[f"{name}_ratio"] = round(res.wall_time / timer.seconds, 3)
         per_step = res.wall_time / res.sim_steps
-        out[f"{method}_robots_per_core_hour"] = round(3600 / (per_step * paper_steps), 3)
-        out[f"{method}_floor_robots_per_core_hour"] = round(
+        out[f"{name}_robots_per_core_hour"] = round(3600 / (per_step * paper_steps), 3)
+        out[f"{name}_floor_robots_per_core_hour"] = round(
             3600 / (timer.seconds / res.sim_steps * paper_steps), 3)
+        trained[name] = ([(e["update"], e["eval_return"]) for e in res.curve],
+                         [t.clone() for t in model.state_dict().values()])
+    for name in LAYER_BASELINES:  # EvoGym's task classes: the same training, bit for bit
+        (curve, weights), (curve0, weights0) = trained[name], trained[name.split("@")[0]]
+        out[f"{name}_same_result"] = curve == curve0 and all(
+            torch.equal(a, b) for a, b in zip(weights, weights0))
     return out
 
 
@@ -109,6 +121,10 @@ if __name__ == "__main__":
     print(f"PPO wall / bare sim on {r['task']}:  MLP {r['mlp_ratio']:.3f} (target <= 1.10)   "
           f"GAT rows {r['gat-local_ratio']:.3f} (target <= 1.20), GAT shared "
           f"{r['gat-local/shared_ratio']:.3f}")
+    print(f"task layer, exact / EvoGym's classes: MLP "
+          f"{r['mlp_ratio'] / r['mlp@evogym_ratio']:.3f}, GAT rows "
+          f"{r['gat-local_ratio'] / r['gat-local@evogym_ratio']:.3f} (same results: "
+          f"{r['mlp@evogym_same_result'] and r['gat-local@evogym_same_result']})")
     print(f"robots per core-hour at the paper's budget, GAT rows: "
           f"{r['gat-local_robots_per_core_hour']:.2f} (target >= 2.5; floor "
           f"{r['gat-local_floor_robots_per_core_hour']:.2f})")

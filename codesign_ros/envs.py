@@ -34,6 +34,9 @@ PAPER_TASKS = ("Pusher-v1", "Thrower-v0", "Carrier-v1", "Catcher-v0")
 # PhysicsEngine.h). EvoGym's Python API exposes no dt; this is its integrator's own time.
 SIM_DT = 30 * 0.0001
 ACTION_MODES = ("centered", "raw")
+# who computes a step's observation, reward and termination: "exact" (tasks.ExactTask, EvoGym's
+# results bit for bit, fewer simulator reads) or "evogym" (EvoGym's own task classes)
+TASK_LAYERS = ("exact", "evogym")
 # Node feature channels (RobotEnv.graph_obs): 0-1 position relative to the COM, 2-3 its
 # displacement from the rest pose, 4-5 velocity, 6-9 material mix, then the task's own features.
 MATERIAL_CHANNELS = slice(6, 10)
@@ -119,16 +122,20 @@ class RobotEnv:
 
     ``step`` returns (obs, reward, terminated, truncated). The episode is truncated at the task's
     full length (its registered ``max_episode_steps``) unless ``max_steps`` is given.
+    ``task_layer`` computes the step's observation, reward and termination with the exact layer
+    (``tasks.ExactTask``, EvoGym's results bit for bit) or with EvoGym's own task class.
     """
 
     # rel. position (2), its displacement from the rest pose (2), velocity (2), material mix (4)
     LOCAL_FEATURES = 10
 
     def __init__(self, task: str, body, action_mode: str = "centered",
-                 max_steps: int | None = None):
+                 max_steps: int | None = None, task_layer: str = "exact"):
         check_task(task)
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if task_layer not in TASK_LAYERS:
+            raise ValueError(f"task_layer must be one of {TASK_LAYERS}, got {task_layer!r}")
         self.task = task
         self.body: Body = as_body(body)
         self.graph: BodyGraph = build_graph(self.body)
@@ -139,10 +146,15 @@ class RobotEnv:
             warnings.simplefilter("ignore", DeprecationWarning)
             self._env = gym.make(task, body=np.array(self.body), disable_env_checker=True)
         self._sim_env = self._env.unwrapped
+        from .tasks import EXACT_TASKS, ExactTask  # imports EvoGym's simulator
+        self._exact = (ExactTask(task, self._sim_env)
+                       if task_layer == "exact" and task in EXACT_TASKS else None)
         spec_steps = self._env.spec.max_episode_steps
         self.max_steps = int(max_steps or spec_steps)
         self._t = 0
         obs, _ = self._env.reset()
+        if self._exact is not None:
+            self._exact.sync()
         self.layout = _find_layout(np.asarray(obs, dtype=np.float64),
                                    self._sim_env.get_relative_pos_obs("robot"), task)
         if self.layout.num_points != self.graph.num_nodes:
@@ -173,13 +185,18 @@ class RobotEnv:
             random.seed(int(seed))
         with contextlib.redirect_stdout(io.StringIO()):
             obs, _ = self._env.reset(seed=None if seed is None else int(seed))
+        if self._exact is not None:
+            self._exact.sync()
         self._t = 0
         return np.asarray(obs, dtype=np.float32)
 
     def step(self, u: np.ndarray):
         action = action_to_sim(np.asarray(u, dtype=np.float64), self.action_mode)
-        with contextlib.redirect_stdout(io.StringIO()):  # EvoGym prints on unstable sims
-            obs, reward, terminated, _, _ = self._sim_env.step(action)
+        if self._exact is not None:
+            obs, reward, terminated = self._exact.step(action)
+        else:
+            with contextlib.redirect_stdout(io.StringIO()):  # EvoGym prints on unstable sims
+                obs, reward, terminated, _, _ = self._sim_env.step(action)
         self._t += 1
         truncated = (not terminated) and self._t >= self.max_steps
         return np.asarray(obs, dtype=np.float32), float(reward), bool(terminated), truncated
@@ -190,6 +207,9 @@ class RobotEnv:
         return s.object_pos_at_time(s.get_time(), "robot").T.copy()
 
     def point_velocities(self) -> np.ndarray:
+        """[N, 2] velocities of the robot's point masses now."""
+        if self._exact is not None:  # read by the exact layer's step or reset already
+            return self._exact.robot_velocities.T.copy()
         s = self._sim_env
         return s.object_vel_at_time(s.get_time(), "robot").T.copy()
 

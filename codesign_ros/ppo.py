@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .envs import ACTION_MODES
+from .envs import ACTION_MODES, TASK_LAYERS
 from .policies import ActorCritic, pinned_threads
 from .simulation import EnvSpec, LocalEnvs, TrainingCancelled, derive_seed
 
@@ -81,10 +81,16 @@ class PPOConfig:
     """'centered': sim action = 1.1 + 0.5 clip(u, -1, 1); 'raw': EvoGym's own clip to [0.6, 1.6]"""
     torch_threads: int = 1
     """intra-op threads while training (1 keeps results identical across machines and fast)"""
+    task_layer: str = "exact"
+    """'exact': observation, reward and termination by tasks.ExactTask (EvoGym's bit for bit,
+    faster); 'evogym': EvoGym's own task classes (the reference)"""
 
     def __post_init__(self):
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"ppo.action_mode must be one of {ACTION_MODES}")
+        if self.task_layer not in TASK_LAYERS:
+            raise ValueError(f"ppo.task_layer must be one of {TASK_LAYERS}, got "
+                             f"{self.task_layer!r}")
         for name in ("num_steps", "num_envs", "update_epochs", "num_minibatches",
                      "num_updates", "eval_interval", "torch_threads"):
             if int(getattr(self, name)) < 1:
@@ -188,9 +194,10 @@ def train_ppo(model: ActorCritic, task: str, cfg: PPOConfig, seed: int,
     body, kind = model.body, ("graph" if model.obs_kind == "graph" else "flat")
     with pinned_threads(cfg.torch_threads), contextlib.ExitStack() as closing:
         envs = make_envs(EnvSpec(task, body, b, kind, cfg.action_mode, episode_steps,
-                                 reset_seed=seed))
+                                 reset_seed=seed, task_layer=cfg.task_layer))
         closing.callback(envs.close)
-        eval_env = make_envs(EnvSpec(task, body, 1, kind, cfg.action_mode, episode_steps))
+        eval_env = make_envs(EnvSpec(task, body, 1, kind, cfg.action_mode, episode_steps,
+                                     task_layer=cfg.task_layer))
         closing.callback(eval_env.close)
         gen = torch.Generator().manual_seed(derive_seed(seed, SEED_ACTIONS))
         np_rng = np.random.default_rng(derive_seed(seed, SEED_MINIBATCHES))

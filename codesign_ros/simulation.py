@@ -70,6 +70,7 @@ class EnvSpec:
     action_mode: str = "centered"
     max_steps: int | None = None     # episode length; None: the task's own
     reset_seed: int | None = None    # auto-reset seeds derive from it; None: no auto-reset
+    task_layer: str = "exact"        # envs.TASK_LAYERS: who computes obs and reward (same bits)
 
     def __post_init__(self):
         object.__setattr__(self, "body", as_body(self.body))
@@ -89,8 +90,8 @@ class LocalEnvs:
 
     def __init__(self, spec: EnvSpec):
         self.spec = spec
-        self.envs = [RobotEnv(spec.task, spec.body, spec.action_mode, spec.max_steps)
-                     for _ in range(spec.num_envs)]
+        self.envs = [RobotEnv(spec.task, spec.body, spec.action_mode, spec.max_steps,
+                              spec.task_layer) for _ in range(spec.num_envs)]
         self.episodes = [0] * spec.num_envs
         self.flats: list[np.ndarray | None] = [None] * spec.num_envs  # last raw observations
 
