@@ -189,8 +189,11 @@ def _dense(w, att_src, att_dst, w_edge, att_edge, heads, ch, concat, bias, slope
     u = (a_src + q).transpose(1, 2)                                     # [B, H, N]
     v = (a_dst - q).transpose(1, 2)
     loop = (graph.mean_in @ q - q).transpose(1, 2)                      # [B, H, N]
-    logits = u.unsqueeze(2) + v.unsqueeze(3) + torch.diag_embed(loop)   # [B, H, dst, src]
-    logits = F.leaky_relu(logits, slope) + graph.mask
+    logits = u.unsqueeze(2) + v.unsqueeze(3)                            # [B, H, dst, src]
+    # the self-loops' term and the mask added in place: the same values as adding
+    # diag_embed(loop) and the mask as new tensors, with two [B, H, N, N] tensors fewer
+    logits.diagonal(dim1=-2, dim2=-1).add_(loop)
+    logits = F.leaky_relu(logits, slope).add_(graph.mask)
     alpha = torch.softmax(logits, dim=-1)
     out = alpha @ h                                                     # [B, H, N, C]
     if w_msg is not None:
