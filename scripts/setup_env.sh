@@ -49,21 +49,52 @@ if [ ! -x "$VENV/bin/python" ]; then
   log "creating $VENV with $($PYTHON --version)"
   "$PYTHON" -m venv "$VENV"
 fi
+# The wheels are installed by uv (pinned below, itself installed by pip): it installs them in
+# parallel from its cache, 9 s where pip took over a minute. It gets pip's own configuration of
+# this machine (indexes, find-links, constraints, certificate; see uv_args) and pip's resolution
+# rule across indexes (the best match in any). Should uv not install, pip does it all
+# (CODESIGN_ROS_INSTALLER=pip asks for that).
+UV_VERSION=0.13.15
+PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 # pip byte-compiles each wheel on one core; the wheels are compiled once at the end on all
-# cores instead (compile_all below): torch alone took 22 s of pip, now 7 s and 9 s of
+# cores instead (compile_all below): torch alone took 22 s of pip, then 7 s and 9 s of
 # compileall. Compiled they must be: with PYTHONDONTWRITEBYTECODE set, as on this machine, every
 # process would compile every module it imports again.
-PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
-INSTALL=(install --no-compile)
 compile_all() {
   # a few files in some wheels are not Python 3.11 (pip skips them too), hence no exit status
   "$VENV/bin/python" -m compileall -q -j 0 "$("$VENV/bin/python" -c \
       'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null || true
 }
+uv_args() {  # pip's configuration (files and PIP_* variables) as uv's arguments, one a line
+  "$VENV/bin/python" -m pip config list 2>/dev/null | while IFS= read -r line; do
+    key="${line%%=*}"; key="${key#*.}"; value="${line#*=}"; value="${value#\'}"
+    value="${value%\'}"
+    case "$key" in
+      index-url|extra-index-url|find-links|constraint)
+        for v in $value; do printf -- '--%s=%s\n' "$key" "$v"; done ;;
+    esac
+  done | awk '!seen[$0]++'  # a setting given by a file and a variable, once
+}
+INSTALLER=pip   # CODESIGN_ROS_INSTALLER=pip: pip alone
+if [ "${CODESIGN_ROS_INSTALLER:-uv}" = uv ] \
+   && "${PIP[@]}" install --no-compile "uv==$UV_VERSION" > /dev/null 2>&1; then
+  INSTALLER=uv
+  mapfile -t UV_ARGS < <(uv_args)
+  cert="$("$VENV/bin/python" -m pip config get global.cert 2>/dev/null || true)"
+  [ -z "${PIP_CERT:-$cert}" ] || export SSL_CERT_FILE="${PIP_CERT:-$cert}"
+fi
+install() {  # install [--no-deps] [--force-reinstall] [-e] what... into the environment
+  if [ "$INSTALLER" = uv ]; then
+    "$VENV/bin/uv" pip install -q --python "$VENV/bin/python" --index-strategy unsafe-best-match \
+        "${UV_ARGS[@]}" "$@" && return
+    log "uv could not install $*; pip does it"
+  fi
+  "${PIP[@]}" install --no-compile "$@"
+}
 # torch first, alone: the CPU build of 2.13.0 lies on this machine's disk; asking for it by
-# exact version keeps pip from resolving a multi-GB CUDA build.
-"${PIP[@]}" "${INSTALL[@]}" "torch==2.13.0"
-"${PIP[@]}" "${INSTALL[@]}" -r requirements.txt
+# exact version keeps the installer from resolving a multi-GB CUDA build.
+install "torch==2.13.0"
+install -r requirements.txt
 # Rerun's Viewer sends usage analytics unless this user opted out; rerun-sdk 0.41 reads no
 # environment variable that turns them off, only this per-user setting
 # ($XDG_CONFIG_HOME/rerun/analytics.json). codesign_ros.viz sets it again before it logs.
@@ -105,10 +136,10 @@ if [ -z "$wheel" ]; then
   wheel="$(ls "$WHEELS"/evogym-"$EVOGYM_VERSION"-"$pytag"-*.whl | head -n1)"
   rm -rf "$src"
 fi
-"${PIP[@]}" "${INSTALL[@]}" --no-deps --force-reinstall "$wheel"
+install --no-deps --force-reinstall "$wheel"   # this recipe's build, even if one is installed
 
 # --- 4. codesign_ros ----------------------------------------------------------------------
-"${PIP[@]}" "${INSTALL[@]}" --no-deps --no-build-isolation -e .
+install --no-deps --no-build-isolation -e .
 compile_all
 "$VENV/bin/python" -c "import evogym, torch, torch_geometric, rclpy, codesign_ros" \
   || { echo "set-up finished but an import fails" >&2; exit 1; }
