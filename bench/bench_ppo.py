@@ -11,6 +11,10 @@ episode every 50 updates: 21 of them) are extrapolated from the run measured her
 per simulator step, training's and evaluations' steps alike (one robot trains on one core:
 ``torch_threads`` 1). The floor is the same count of steps at the bare simulator's cost.
 
+The rows run on the exact task layer (the default); the MLP and the GAT also train once more on
+EvoGym's own task classes (``ppo.task_layer: evogym``), the lever's baseline, and must end with
+the same evaluation curve and the same weights.
+
     python bench/bench_ppo.py [--updates 50] [--task Thrower-v0]
 """
 from __future__ import annotations
