@@ -40,10 +40,10 @@ BODY = np.array([[3, 3, 3, 3, 3],
 
 # the runs timed, name -> (method, policy settings, ppo.task_layer): the MLP and the GAT with
 # each actor head (gat-local: the paper's rows) on the exact task layer, and the lever's
-# baseline: the MLP and the GAT on EvoGym's own task classes
-RUNS = {"mlp": ("mlp", {}, "exact"), "gat-local": ("gat-local", {}, "exact"),
-        "gat-local/shared": ("gat-local", {"actor_head": "shared"}, "exact"),
-        "mlp@evogym": ("mlp", {}, "evogym"), "gat-local@evogym": ("gat-local", {}, "evogym")}
+# baseline: the MLP and the GAT on EvoGym's own task classes, each run beside its pair
+RUNS = {"mlp": ("mlp", {}, "exact"), "mlp@evogym": ("mlp", {}, "evogym"),
+        "gat-local": ("gat-local", {}, "exact"), "gat-local@evogym": ("gat-local", {}, "evogym"),
+        "gat-local/shared": ("gat-local", {"actor_head": "shared"}, "exact")}
 LAYER_BASELINES = [name for name in RUNS if "@" in name]
 PAPER = PPOConfig()  # the defaults are the paper's PPO budget: 1000 updates x 512 steps
 

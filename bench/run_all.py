@@ -49,11 +49,13 @@ def main():
          f"from {args.updates} updates)"),
         ("robots / core-hour, paper budget, MLP", r["ppo"]["mlp_robots_per_core_hour"],
          f"floor {r['ppo']['mlp_floor_robots_per_core_hour']:.2f}"),
-        ("PPO wall, exact task layer / EvoGym's classes, MLP",
-         r["ppo"]["mlp_wall_s"] / r["ppo"]["mlp@evogym_wall_s"],
+        # PPO wall / bare sim of each, so that a machine slower in one run than in the other
+        # does not count
+        ("PPO / sim, exact task layer / EvoGym's classes, MLP",
+         r["ppo"]["mlp_ratio"] / r["ppo"]["mlp@evogym_ratio"],
          f"same results: {r['ppo']['mlp@evogym_same_result']}"),
         ("the same, GAT rows head",
-         r["ppo"]["gat-local_wall_s"] / r["ppo"]["gat-local@evogym_wall_s"],
+         r["ppo"]["gat-local_ratio"] / r["ppo"]["gat-local@evogym_ratio"],
          f"same results: {r['ppo']['gat-local@evogym_same_result']}"),
     ]
     for b in (4, 128, 512):

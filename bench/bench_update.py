@@ -1,0 +1,117 @@
+"""Where one PPO minibatch update's time goes, with two levers: foreach Adam, torch.compile.
+
+The 5x5 body of bench_ppo on Thrower-v0, a minibatch of 128 observations (PPO's default: 512
+steps in 4 minibatches), one torch thread. For the MLP and GAT-Local it prints the milliseconds
+of the forward pass (actor and critic), the backward pass, gradient clipping and Adam's step,
+with Adam's for-loop (the default on CPU) and foreach implementations; with --compile also the
+forward and backward of ``torch.compile(model)`` against eager, the compile time, and the
+largest difference of the compiled actor's output.
+
+    python bench/bench_update.py [--compile]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_ppo import BODY  # noqa: E402
+
+from codesign_ros.envs import RobotEnv  # noqa: E402
+from codesign_ros.policies import PolicyConfig, make_actor_critic  # noqa: E402
+
+TASK, BATCH, ROUNDS, WARMUP = "Thrower-v0", 128, 50, 10
+
+
+def _batch(model) -> torch.Tensor:
+    env = RobotEnv(TASK, BODY)
+    flat = env.reset(0)
+    one = torch.from_numpy(env.graph_obs(flat) if model.obs_kind == "graph" else flat)
+    env.close()
+    gen = torch.Generator().manual_seed(0)
+    return one.expand(BATCH, *one.shape) + 0.01 * torch.randn(BATCH, *one.shape, generator=gen)
+
+
+def _loss(model, obs, act, adv, ret):
+    mean, value = model(obs)
+    ratio = (model.log_prob(mean, act) - 0.1).exp()
+    return -(ratio * adv).mean() + 0.5 * ((value - ret) ** 2).mean() - 0.01 * model.entropy()
+
+
+def parts(method: str, foreach: bool) -> dict:
+    """Return the mean milliseconds of each part of a minibatch update."""
+    torch.manual_seed(0)
+    model = make_actor_critic(method, BODY, TASK, PolicyConfig(), seed=0)
+    obs = _batch(model)
+    act, adv, ret = torch.randn(BATCH, model.num_actuators), torch.randn(BATCH), torch.randn(BATCH)
+    opt = torch.optim.Adam(model.parameters(), lr=2.5e-4, eps=1e-5, foreach=foreach)
+    total = dict.fromkeys(("forward", "backward", "clip", "adam"), 0.0)
+    for i in range(WARMUP + ROUNDS):
+        t0 = time.perf_counter()
+        loss = _loss(model, obs, act, adv, ret)
+        t1 = time.perf_counter()
+        opt.zero_grad()
+        loss.backward()
+        t2 = time.perf_counter()
+        nn.utils.clip_grad_norm_(model.parameters(), 0.5)
+        t3 = time.perf_counter()
+        opt.step()
+        t4 = time.perf_counter()
+        if i >= WARMUP:
+            for key, dt in zip(total, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                total[key] += dt / ROUNDS
+    return {key: round(1000 * v, 3) for key, v in total.items()}
+
+
+def compiled(method: str) -> dict:
+    """Return eager and torch.compile forward+backward milliseconds, and the compile time."""
+    model = make_actor_critic(method, BODY, TASK, PolicyConfig(), seed=0)
+    obs = _batch(model)
+
+    def fwd_bwd(m):
+        mean, value = m(obs)
+        (mean.square().mean() + value.square().mean()).backward()
+
+    def per_call(m):
+        for _ in range(WARMUP):
+            fwd_bwd(m)
+        t0 = time.perf_counter()
+        for _ in range(ROUNDS):
+            fwd_bwd(m)
+        return 1000 * (time.perf_counter() - t0) / ROUNDS
+
+    eager = per_call(model)
+    t0 = time.perf_counter()
+    fast = torch.compile(model)
+    fwd_bwd(fast)
+    compile_s = time.perf_counter() - t0
+    fast_ms = per_call(fast)
+    with torch.no_grad():
+        diff = (model(obs)[0] - fast(obs)[0]).abs().max().item()
+    return {"eager_ms": round(eager, 3), "compiled_ms": round(fast_ms, 3),
+            "ratio": round(fast_ms / eager, 3), "compile_s": round(compile_s, 1),
+            "max_abs_diff": diff}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--compile", action="store_true", help="also measure torch.compile")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    out = {}
+    for method in ("mlp", "gat-local"):
+        for foreach in (False, True):
+            out[f"{method}/{'foreach' if foreach else 'for-loop'}"] = parts(method, foreach)
+    if args.compile:
+        out["gat-local/compile"] = compiled("gat-local")
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(), indent=1))
