@@ -145,10 +145,9 @@ class LocalEnvs:
         The actions are sampled by ``gen``; the policy stays fixed during the rollout.
         ``on_step(step, actions)`` sees every step (a bridge shows them).
         """
-        b = self.num_envs
+        b, a = self.num_envs, self.envs[0].num_actuators
         obs_buf = np.zeros((steps,) + obs.shape, dtype=np.float32)
-        act_buf = torch.zeros((steps, b, self.envs[0].num_actuators))
-        logp_buf = torch.zeros((steps, b))
+        mean_buf, act_buf = torch.zeros((steps, b, a)), torch.zeros((steps, b, a))
         rewards = np.zeros((steps, b))
         terminated = np.zeros((steps, b), dtype=bool)
         truncated = np.zeros((steps, b), dtype=bool)
@@ -159,8 +158,7 @@ class LocalEnvs:
             with torch.inference_mode():
                 mean = model.actor(torch.from_numpy(obs))
                 action = model.sample(mean, gen)
-                logp_buf[t] = model.log_prob(mean, action)
-            obs_buf[t], act_buf[t] = obs, action
+            obs_buf[t], mean_buf[t], act_buf[t] = obs, mean, action
             step = self.step(action.numpy())
             rewards[t], terminated[t], truncated[t] = step.rewards, step.terminated, step.truncated
             finals.extend(step.final_obs)
@@ -168,7 +166,9 @@ class LocalEnvs:
             if on_step is not None:
                 on_step(step, action.numpy())
         final = np.stack(finals) if finals else np.zeros((0,) + obs.shape[1:], dtype=np.float32)
-        return Rollout(obs_buf, act_buf, logp_buf, rewards, terminated, truncated, final, obs)
+        with torch.no_grad():  # once, not per step: elementwise and a sum per row, the same bits
+            logp = model.log_prob(mean_buf, act_buf)
+        return Rollout(obs_buf, act_buf, logp, rewards, terminated, truncated, final, obs)
 
     def evaluate(self, model, seed: int) -> tuple[float, int]:
         """Return (return, steps) of one full-length episode of the deterministic policy."""
