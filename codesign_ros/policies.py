@@ -147,9 +147,27 @@ class RunningNorm(nn.Module):
         self.register_buffer("mean", torch.zeros(self.shape, dtype=torch.float64))
         self.register_buffer("var", torch.ones(self.shape, dtype=torch.float64))
         self.register_buffer("count", torch.full(self.shape, 1e-4, dtype=torch.float64))
+        self._held: tuple[Tensor, Tensor] | None = None  # (mean, std) while held (``hold``)
+
+    @contextlib.contextmanager
+    def hold(self):
+        """Hold the statistics fixed (a rollout): their float forms computed once, not per call.
+
+        The values are those every call computes, so the outputs are the same bits.
+        """
+        self._held = self._mean_std()
+        try:
+            yield
+        finally:
+            self._held = None
+
+    def _mean_std(self) -> tuple[Tensor, Tensor]:
+        return self.mean.float(), torch.sqrt(self.var.float() + self.eps)
 
     @torch.no_grad()
     def update(self, x: Tensor) -> None:
+        if self._held is not None:
+            raise RuntimeError("the normaliser's statistics are held fixed")
         x = x.reshape((-1,) + self.shape).double()
         n = x.shape[0]
         b_mean, b_var = x.mean(0), x.var(0, unbiased=False)
@@ -171,8 +189,8 @@ class RunningNorm(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(self, x: Tensor) -> Tensor:
-        z = (x - self.mean.float()) / torch.sqrt(self.var.float() + self.eps)
-        return z.clamp(-self.clip, self.clip)
+        mean, std = self._held or self._mean_std()
+        return ((x - mean) / std).clamp(-self.clip, self.clip)
 
 
 def _mlp(in_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
@@ -209,6 +227,7 @@ class ActorCritic(nn.Module):
         self.body: Body = as_body(body)
         self.num_actuators = num_actuators
         self.log_std = nn.Parameter(torch.full((num_actuators,), float(config.log_std_init)))
+        self._std: Tensor | None = None  # exp(log_std) while the policy is held (``held``)
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Raw observations -> (action mean [B, A], value [B])."""
@@ -225,10 +244,26 @@ class ActorCritic(nn.Module):
     def update_normalizer(self, obs: Tensor) -> None:
         self.obs_norm.update(obs)
 
+    @contextlib.contextmanager
+    def held(self):
+        """Hold the policy fixed (a rollout, no gradients).
+
+        What every step would compute from the parameters alone (the normaliser's float
+        statistics, the action std) is computed once: the same bits as without, with fewer
+        tensor operations per step.
+        """
+        with torch.no_grad(), self.obs_norm.hold():
+            self._std = self.log_std.exp()
+            try:
+                yield self
+            finally:
+                self._std = None
+
     # the Gaussian policy: N(mean, diag(exp(log_std))^2), log_std free of the state
     def sample(self, mean: Tensor, gen: torch.Generator) -> Tensor:
         """Draw actions [B, A] around the action means ``mean`` [B, A] with ``gen``."""
-        return mean + self.log_std.exp() * torch.randn(mean.shape, generator=gen)
+        std = self._std if self._std is not None else self.log_std.exp()
+        return mean + std * torch.randn(mean.shape, generator=gen)
 
     def log_prob(self, mean: Tensor, actions: Tensor) -> Tensor:
         """Return the log-density [B] of ``actions``, summed over actuators."""

@@ -152,22 +152,24 @@ class LocalEnvs:
         terminated = np.zeros((steps, b), dtype=bool)
         truncated = np.zeros((steps, b), dtype=bool)
         finals = []
-        for t in range(steps):
-            if should_stop is not None and should_stop():
-                raise TrainingCancelled(f"stopped at rollout step {t}")
-            with torch.inference_mode():
-                mean = model.actor(torch.from_numpy(obs))
-                action = model.sample(mean, gen)
-            obs_buf[t], mean_buf[t], act_buf[t] = obs, mean, action
-            step = self.step(action.numpy())
-            rewards[t], terminated[t], truncated[t] = step.rewards, step.terminated, step.truncated
-            finals.extend(step.final_obs)
-            obs = step.obs
-            if on_step is not None:
-                on_step(step, action.numpy())
-        final = np.stack(finals) if finals else np.zeros((0,) + obs.shape[1:], dtype=np.float32)
-        with torch.no_grad():  # once, not per step: elementwise and a sum per row, the same bits
+        with model.held():  # the policy is fixed during the rollout
+            for t in range(steps):
+                if should_stop is not None and should_stop():
+                    raise TrainingCancelled(f"stopped at rollout step {t}")
+                with torch.inference_mode():
+                    mean = model.actor(torch.from_numpy(obs))
+                    action = model.sample(mean, gen)
+                obs_buf[t], mean_buf[t], act_buf[t] = obs, mean, action
+                step = self.step(action.numpy())
+                rewards[t], terminated[t], truncated[t] = (step.rewards, step.terminated,
+                                                           step.truncated)
+                finals.extend(step.final_obs)
+                obs = step.obs
+                if on_step is not None:
+                    on_step(step, action.numpy())
+            # once, not per step: elementwise and a sum per row, the same bits
             logp = model.log_prob(mean_buf, act_buf)
+        final = np.stack(finals) if finals else np.zeros((0,) + obs.shape[1:], dtype=np.float32)
         return Rollout(obs_buf, act_buf, logp, rewards, terminated, truncated, final, obs)
 
     def evaluate(self, model, seed: int) -> tuple[float, int]:

@@ -33,6 +33,31 @@ def test_the_same_seed_gives_the_same_training():
     assert [c["eval_return"] for c in other.curve] != [c["eval_return"] for c in a.curve]
 
 
+@pytest.mark.parametrize("method", ["mlp", "gat-local"])
+def test_a_held_policy_gives_the_same_bits(method):
+    """A rollout holds the policy fixed (``held``): actions, log-probabilities the same bits."""
+    from codesign_ros.simulation import EnvSpec, LocalEnvs
+    model = make_actor_critic(method, WALKER, "Thrower-v0", seed=3)
+    envs = LocalEnvs(EnvSpec("Thrower-v0", WALKER, 2, model.obs_kind, reset_seed=1))
+    obs = torch.from_numpy(envs.reset())
+    model.update_normalizer(obs + 0.5)  # statistics away from their start
+    with torch.no_grad():
+        model.log_std.add_(0.3)
+    outs = []
+    for hold in (False, True):
+        gen = torch.Generator().manual_seed(7)
+        with model.held() if hold else torch.no_grad():
+            mean = model.actor(obs)
+            action = model.sample(mean, gen)
+            outs.append((mean, action, model.log_prob(mean, action)))
+    for plain, held in zip(*outs):
+        assert torch.equal(plain, held)
+    with model.held(), pytest.raises(RuntimeError, match="held fixed"):
+        model.update_normalizer(obs)
+    assert model._std is None and model.obs_norm._held is None  # released after the block
+    envs.close()
+
+
 def test_fitness_is_the_best_evaluation_and_counts_every_sim_step():
     model = make_actor_critic("mlp", WALKER, "Thrower-v0", seed=0)
     res = train_ppo(model, "Thrower-v0", TINY, seed=0)
