@@ -5,7 +5,8 @@ steps in 4 minibatches), one torch thread. For the MLP and GAT-Local it prints t
 of the forward pass (actor and critic), the backward pass, gradient clipping and Adam's step,
 with Adam's for-loop (the default on CPU) and foreach implementations; with --compile also the
 forward and backward of ``torch.compile(model)`` against eager, the compile time, and the
-largest difference of the compiled actor's output.
+largest difference of the compiled actor's output. And a rollout step's actor and sample alone
+and right after four environments' physics steps, as in a rollout, plain and held.
 
     python bench/bench_update.py [--compile]
 """
@@ -17,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -99,6 +101,38 @@ def compiled(method: str) -> dict:
             "max_abs_diff": diff}
 
 
+def after_physics(method: str, rounds: int = 150) -> dict:
+    """Return the median microseconds of a rollout step's actor and sample (4 observations).
+
+    Timed right after the last call (warm) and after each of the 4 environments has taken its
+    physics step (as in a rollout), with the policy as it is and held (``ActorCritic.held``).
+    """
+    model = make_actor_critic(method, BODY, TASK, PolicyConfig(), seed=0)
+    envs = [RobotEnv(TASK, BODY) for _ in range(4)]
+    flats = [env.reset(0) for env in envs]
+    obs = torch.from_numpy(np.stack([env.graph_obs(f) if model.obs_kind == "graph" else f
+                                     for env, f in zip(envs, flats)]))
+    gen = torch.Generator().manual_seed(0)
+
+    def median_us(stepped: int) -> float:
+        times = []
+        for _ in range(rounds):
+            for env in envs[:stepped]:
+                env.step(np.zeros(env.num_actuators))
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                model.sample(model.actor(obs), gen)
+            times.append(time.perf_counter() - t0)
+        return round(1e6 * float(np.median(times)), 1)
+
+    out = {"warm_us": median_us(0), "after_4_steps_us": median_us(4)}
+    with model.held():
+        out.update(held_warm_us=median_us(0), held_after_4_steps_us=median_us(4))
+    for env in envs:
+        env.close()
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--compile", action="store_true", help="also measure torch.compile")
@@ -108,6 +142,8 @@ def main(argv=None) -> dict:
     for method in ("mlp", "gat-local"):
         for foreach in (False, True):
             out[f"{method}/{'foreach' if foreach else 'for-loop'}"] = parts(method, foreach)
+    for method in ("mlp", "gat-local"):
+        out[f"{method}/after_physics"] = after_physics(method)
     if args.compile:
         out["gat-local/compile"] = compiled("gat-local")
     return out
