@@ -58,6 +58,21 @@ def test_a_held_policy_gives_the_same_bits(method):
     envs.close()
 
 
+def test_a_rollouts_log_probabilities_at_once_are_those_of_each_step():
+    """LocalEnvs.rollout takes the log-probabilities of all its steps in one call."""
+    from types import SimpleNamespace
+
+    from codesign_ros.policies import ActorCritic
+    gen = torch.Generator().manual_seed(0)
+    for actuators in range(1, 65):
+        policy = SimpleNamespace(log_std=0.5 * torch.randn(actuators, generator=gen))
+        means = torch.randn(128, 4, actuators, generator=gen)
+        actions = means + torch.randn(128, 4, actuators, generator=gen)
+        each = torch.stack([ActorCritic.log_prob(policy, means[t], actions[t])
+                            for t in range(128)])
+        assert torch.equal(ActorCritic.log_prob(policy, means, actions), each), actuators
+
+
 def test_fitness_is_the_best_evaluation_and_counts_every_sim_step():
     model = make_actor_critic("mlp", WALKER, "Thrower-v0", seed=0)
     res = train_ppo(model, "Thrower-v0", TINY, seed=0)
