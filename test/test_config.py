@@ -29,6 +29,7 @@ def test_paper_config_gives_pusher_its_larger_budget():
     ("ppo:\n  lr: 3\n", "unknown key.*ppo.lr"),
     ("population_size: many\n", "population_size must be an integer"),
     ("ppo:\n  num_updates: 0\n", "num_updates must be >= 1"),
+    ("ppo:\n  task_layer: fast\n", "ppo.task_layer must be one of"),
     ("survival_start: 1.5\n", "survival_start must lie in"),
     ("body_shape: [5]\n", "body_shape"),
     ("[1, 2]\n", "must hold a mapping"),
