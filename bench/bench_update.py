@@ -6,7 +6,8 @@ of the forward pass (actor and critic), the backward pass, gradient clipping and
 with Adam's for-loop (the default on CPU) and foreach implementations; with --compile also the
 forward and backward of ``torch.compile(model)`` against eager, the compile time, and the
 largest difference of the compiled actor's output. And a rollout step's actor and sample alone
-and right after four environments' physics steps, as in a rollout, plain and held.
+and right after four environments' physics steps, as in a rollout, plain and held; and the GAT
+logits' in-place form against the one before it.
 
     python bench/bench_update.py [--compile]
 """
@@ -133,6 +134,47 @@ def after_physics(method: str, rounds: int = 150) -> dict:
     return out
 
 
+def logits_in_place(rounds: int = 40) -> dict:
+    """Return the median ms of the GAT's masked softmax logits, forward and backward, two forms.
+
+    As gat._dense forms them now (the self-loops' term and the mask added in place) and as it
+    did before (diag_embed and the mask added as new tensors), and whether the two give the
+    same bits (attention and gradients). Random tensors of PPO's minibatch shape: 128 graphs,
+    actor and critic heads (4), 36 nodes.
+    """
+    import torch.nn.functional as F
+    gen = torch.Generator().manual_seed(0)
+    b, h, n = BATCH, 4, 36
+    mask = torch.where(torch.rand(n, n, generator=gen) < 0.15, 0.0, float("-inf"))
+    mask.fill_diagonal_(0.0)
+
+    def before(u, v, loop):
+        logits = u.unsqueeze(2) + v.unsqueeze(3) + torch.diag_embed(loop)
+        return torch.softmax(F.leaky_relu(logits, 0.2) + mask, dim=-1)
+
+    def now(u, v, loop):
+        logits = u.unsqueeze(2) + v.unsqueeze(3)
+        logits.diagonal(dim1=-2, dim2=-1).add_(loop)
+        return torch.softmax(F.leaky_relu(logits, 0.2).add_(mask), dim=-1)
+
+    inputs = [torch.randn(b, h, n, generator=gen) for _ in range(3)]
+    weight = torch.randn(b, h, n, n, generator=gen)
+    out, results = {}, {}
+    for name, form in (("before", before), ("in_place", now)):
+        times = []
+        for _ in range(rounds):
+            u, v, loop = (x.clone().requires_grad_() for x in inputs)
+            t0 = time.perf_counter()
+            alpha = form(u, v, loop)
+            (alpha * weight).sum().backward()
+            times.append(time.perf_counter() - t0)
+        out[f"{name}_ms"] = round(1000 * float(np.median(times)), 3)
+        results[name] = (alpha.detach(), u.grad, v.grad, loop.grad)
+    out["same_bits"] = all(torch.equal(x, y) for x, y in zip(results["before"],
+                                                             results["in_place"]))
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--compile", action="store_true", help="also measure torch.compile")
@@ -144,6 +186,7 @@ def main(argv=None) -> dict:
             out[f"{method}/{'foreach' if foreach else 'for-loop'}"] = parts(method, foreach)
     for method in ("mlp", "gat-local"):
         out[f"{method}/after_physics"] = after_physics(method)
+    out["gat/logits_in_place"] = logits_in_place()
     if args.compile:
         out["gat-local/compile"] = compiled("gat-local")
     return out
