@@ -57,7 +57,8 @@ class ExactTask:
     """
 
     def __init__(self, task: str, env):
-        cls, self._observe, self._reward, self._goal = EXACT_TASKS[task]
+        cls, observe, self._reward, self._goal = EXACT_TASKS[task]
+        self._observe = observe.__get__(self)  # the task's observation, as a bound method
         if type(env).__name__ != cls:
             raise TypeError(f"{task}: the exact layer follows EvoGym's {cls}, "
                             f"not {type(env).__name__}")
@@ -74,7 +75,7 @@ class ExactTask:
         indices = sim._robot_name_to_actuator_indices["robot"]
         self._action = np.zeros((indices.size, 2))
         self._action[:, 0] = indices   # EvoSim.set_action's np.stack((indices, action), 1)
-        self._coms = self._observe(self, sim.get_time(), obs=False)
+        self._coms = self._observe(sim.get_time(), obs=False)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
         a = np.clip(action, 0.6, 1.6)  # EvoGymBase.step; its zeroing of |a| < 1e-8 is void here
@@ -88,7 +89,7 @@ class ExactTask:
 
     def observe(self, unstable: bool) -> tuple[np.ndarray, float, bool]:
         """Finish EvoGym's step after the physics step (``unstable``: what that returned)."""
-        init, (obs, final) = self._coms, self._observe(self, self._sim.get_time(), obs=True)
+        init, (obs, final) = self._coms, self._observe(self._sim.get_time(), obs=True)
         reward, done = self._reward(self.env, init, final), unstable
         if done:
             reward -= 3.0  # "SIMULATION UNSTABLE... TERMINATING" (EvoGym prints it)
