@@ -96,3 +96,45 @@ def ros_here(system):
             os.environ.pop("ROS_DOMAIN_ID", None)
         else:
             os.environ["ROS_DOMAIN_ID"] = old
+
+
+class Claims:
+    """The leases trainer workers claim, as they report them on /codesign/progress.
+
+    A worker's first heartbeat under a lease token is its claim: it is then about to train
+    that job. ``fresh`` lists (worker, job id, time heard), in the order heard. Heartbeats of
+    workers not in ``workers`` (a test's own fake ones) and malformed messages are ignored.
+    """
+
+    def __init__(self, node, workers):
+        from std_msgs.msg import String
+
+        from codesign_ros.nodes.common import PROGRESS, RELIABLE
+        self.node, self.workers = node, set(workers)
+        self.tokens: set[str] = set()
+        self.fresh: list[tuple[str, str, float]] = []
+        node.create_subscription(String, PROGRESS, self._on_progress, RELIABLE)
+
+    def _on_progress(self, msg) -> None:
+        import time
+
+        from codesign_ros.wire import WireError, decode_json
+        try:
+            beat = decode_json("heartbeat", msg.data)
+        except WireError:
+            return
+        if beat["worker"] in self.workers and beat["state"] == "training" and \
+                beat["lease_token"] not in self.tokens:
+            self.tokens.add(beat["lease_token"])
+            self.fresh.append((beat["worker"], beat["job_id"], time.monotonic()))
+
+    def next(self, timeout: float = 120) -> tuple[str, str, float]:
+        """Spin until a lease is claimed after this call; return that claim."""
+        import time
+
+        import rclpy
+        seen, deadline = len(self.fresh), time.monotonic() + timeout
+        while len(self.fresh) == seen:
+            assert time.monotonic() < deadline, f"no lease claimed in {timeout} s"
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+        return self.fresh[seen]

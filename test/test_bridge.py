@@ -112,6 +112,10 @@ def test_bridge_survives_bad_requests(bridge, ros_here):
         msg = UInt8MultiArray()
         msg.data = blob
         pub.publish(msg)
+    # the bridge reports each bad request as it takes it (the messages of one writer, in order)
+    for said in ("too short for a safetensors header", "no open session 'nope'",
+                 "schema violation at op", "not JSON"):
+        bridge.wait_log("bridge", said, timeout=60)
     client = _client(timeout_s=10)
     body = random_body((4, 4), np.random.default_rng(2))
     try:
@@ -169,9 +173,9 @@ def test_system_with_bridges_reproduces_the_single_process_run(system, smoke_ref
     assert "Publisher already registered" not in system.log("w1")
     assert (single / "generations.jsonl").read_text() == (out / "generations.jsonl").read_text()
     generations = len((out / "generations.jsonl").read_text().splitlines())
-    system.wait_log("sim1", "evaluated robot", timeout=60)
+    # the bridge plays the generations' best robots in order; the last one's recording ends it
     best = json.loads((out / "generations.jsonl").read_text().splitlines()[-1])["best_robot"]
-    system.wait_log("sim1", f"evaluated robot {best}:", timeout=60)
+    system.wait_log("sim1", f"gen{generations - 1:04d}-robot{best:04d}.mcap", timeout=120)
     assert "session" in system.log("sim2") and "evaluated robot" not in system.log("sim2")
     assert generations >= 2
     # one recording per generation's best robot, in the run folder (the bridge can reach it)

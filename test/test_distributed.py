@@ -5,6 +5,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import Claims
 
 from codesign_ros.config import load_config
 
@@ -34,13 +35,13 @@ def test_two_workers_reproduce_the_single_process_run(system, smoke_reference, t
         assert "Traceback" not in system.log(name)
 
 
-def test_a_killed_worker_loses_no_robot(system, tmp_path):
+def test_a_killed_worker_loses_no_robot(system, ros_here, tmp_path):
     out = tmp_path / "run"
+    claims = Claims(ros_here, ["doomed"])
     manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
                            f"output_dir:={out}", "lease_timeout_s:=3.0")
     doomed = system.start("doomed", "trainer_worker", "worker_name:=doomed")
-    system.wait_log("doomed", "training robot")
-    time.sleep(0.5)
+    claims.next()  # killed as it claims its first job: before it has trained anything
     doomed.send_signal(signal.SIGKILL)
     doomed.wait()
     system.start("rescuer", "trainer_worker", "worker_name:=rescuer")
@@ -139,7 +140,9 @@ def test_malformed_messages_are_dropped_and_the_run_completes(system, tmp_path):
         forged[-1] ^= 0xFF
         send_blob(bytes(forged))
         send_blob(bytes(500_000))
-        time.sleep(2.0)
+        # the manager takes one writer's messages in order: the last one's answer means it
+        # has handled every result sent
+        system.wait_log("manager", "exceeds the limit", timeout=60)
         node.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
@@ -213,15 +216,18 @@ def test_a_manager_without_workers_says_so_and_a_late_worker_finishes_the_run(
         rclpy.spin_once(ros_here, timeout_sec=0.1)
     assert manager.wait(timeout=300) == 0, system.log("manager")
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["robots_trained"] == 5
-    for _ in range(20):  # what is still in flight
+    best = json.loads((tmp_path / "run" / "best.json").read_text())
+    deadline = time.time() + 30  # a hang guard: what the manager sent before it exited
+    while not (len(seen["newborn"]) >= 5 and seen["population"][-1:] and
+               seen["population"][-1]["finished"] and seen["best"][-1:] and
+               seen["best"][-1]["robot_id"] == best["id"]):
+        assert time.time() < deadline, {k: v[-1:] for k, v in seen.items()}
         rclpy.spin_once(ros_here, timeout_sec=0.05)
     # a user echoing the topics sees each newborn once, the population and the best robot
     assert sorted(n["robot_id"] for n in seen["newborn"]) == [0, 1, 2, 3, 4]
     assert all(n["inherits"] == (n["parent"] is not None) for n in seen["newborn"])
     final = seen["population"][-1]
     assert final["finished"] and all(r["fitness"] is not None for r in final["robots"])
-    best = json.loads((tmp_path / "run" / "best.json").read_text())
-    assert seen["best"][-1]["robot_id"] == best["id"]
 
 
 def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference, tmp_path):
@@ -261,8 +267,10 @@ def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference
             String, f"/{ns}/{STATUS}", lambda m: status.__setitem__(json.loads(m.data)["run_id"],
                                                                     json.loads(m.data)), LATCHED)
     managers = [system.procs[f"manager{n}"] for n in runs]
-    deadline = time.time() + 400
-    while any(m.poll() is None for m in managers):
+    deadline = time.time() + 400  # a hang guard
+    # until every manager has exited and its last status (the run finished) has been heard
+    while any(m.poll() is None for m in managers) or \
+            sum(s["finished"] for s in status.values()) < len(runs):
         assert time.time() < deadline, "\n".join(system.log(f"manager{n}")[-2000:] for n in runs)
         rclpy.spin_once(ros_here, timeout_sec=0.1)
     for name in runs:

@@ -138,17 +138,14 @@ def _listen(node, topics: dict) -> dict:
     return got
 
 
-def _spin_until_exit(node, proc, got: dict, timeout=60) -> int:
-    """Spins until replay exits and then until nothing has come for 0.5 s."""
+def _spin_until_exit(node, proc, got: dict, expected: int, timeout=60) -> int:
+    """Spins until replay exits and ``expected`` messages have come (``timeout``: a hang
+    guard)."""
     deadline = time.time() + timeout
-    while proc.poll() is None and time.time() < deadline:
+    while (proc.poll() is None or sum(map(len, got.values())) < expected) and \
+            time.time() < deadline:
         rclpy.spin_once(node, timeout_sec=0.005)
     assert proc.poll() is not None, "replay did not finish"
-    quiet_since, seen = time.time(), -1
-    while time.time() - quiet_since < 0.5 and time.time() < deadline:
-        rclpy.spin_once(node, timeout_sec=0.05)
-        if sum(map(len, got.values())) != seen:
-            quiet_since, seen = time.time(), sum(map(len, got.values()))
     return proc.returncode
 
 
@@ -156,7 +153,7 @@ def test_replay_republishes_a_bridge_recording_in_order(recorded, system, ros_he
     path, messages = recorded
     got = _listen(ros_here, {f"{NS}/{leaf}": typ for leaf, typ in TYPES.items()})
     proc = _replay(system, "replay", path, "--rate", "0.5", "--wait-subscribers", "1")
-    assert _spin_until_exit(ros_here, proc, got) == 0, system.log("replay")
+    assert _spin_until_exit(ros_here, proc, got, len(messages)) == 0, system.log("replay")
     for leaf, typ in TYPES.items():
         want = [m.message for m in messages if m.topic == f"{NS}/{leaf}"]
         assert [m for _, m in got[f"{NS}/{leaf}"]] == want, leaf
@@ -190,7 +187,7 @@ def test_replay_keeps_the_recorded_relative_timing_scaled_by_rate(irregular, sys
     got = topics["/replay_test/a"]
     proc = _replay(system, "replay", path, "--rate", "2", "--start", "0.32",
                    "--wait-subscribers", "1")
-    assert _spin_until_exit(ros_here, proc, topics) == 0, system.log("replay")
+    assert _spin_until_exit(ros_here, proc, topics, len(times) - 2) == 0, system.log("replay")
     assert [m.data for _, m in got] == ["2", "3", "4", "5"]  # --start 0.32 s skips two
     # Arrival times against the plan (recorded offsets from the first sent, halved), taking the
     # least delayed message as on time: on a loaded 2-core machine one message can arrive late
