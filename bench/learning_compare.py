@@ -52,6 +52,12 @@ VARIANTS = {  # name: (method, PolicyConfig keys[, PPOConfig keys])
     "gat-local/rows+edge-msg": ("gat-local", {"edge_messages": True}),
     "gat-local/rows+2layers": ("gat-local", {"gat_layers": 2}),
     "gat-local/rows+critic-shared": ("gat-local", {"critic_head": "shared"}),
+    # the pooled vector: the node embeddings' means weighted by rest position as well, so the
+    # body's configuration (zero-sum over the body) reaches g to first order (diagnostics.py)
+    "gat-local/rows+moments": ("gat-local", {"pooling": "moments"}),
+    "gat-local/rows+node-norm+moments": ("gat-local", {"node_norm": "node", "pooling": "moments"}),
+    "gat-local/shared+node-norm+moments": (
+        "gat-local", {"actor_head": "shared", "node_norm": "node", "pooling": "moments"}),
 }
 DEFAULT_VARIANTS = ("mlp", "gat-local/rows", "gat-local/shared", "gat-local/shared+node-norm",
                     "gat-global/rows")
@@ -82,6 +88,7 @@ def train_one(spec: dict) -> dict:
     import torch
 
     from codesign_ros import weights
+    from codesign_ros.diagnostics import state_dependence
     from codesign_ros.fsutil import atomic_write_json
     from codesign_ros.policies import PolicyConfig, make_actor_critic
     from codesign_ros.ppo import PPOConfig, derive_seed, evaluation_seed, train_ppo
@@ -91,7 +98,14 @@ def train_one(spec: dict) -> dict:
     model = make_actor_critic(method, body, spec["task"], PolicyConfig(**overrides),
                               seed=derive_seed(spec["seed"], 7))
     cfg = PPOConfig(num_updates=spec["updates"], eval_interval=spec["every"], **ppo_keys)
-    res = train_ppo(model, spec["task"], cfg, seed=spec["seed"])
+    diagnosis = []  # the state dependence of the policy at each evaluation (diagnostics.py)
+
+    def on_eval(entry):  # its own environment, no random draws: training is unchanged
+        diagnosis.append({"update": entry["update"], **state_dependence(
+            model, evaluation_seed(spec["seed"]), cfg.action_mode, cfg.episode_steps or None,
+            cfg.task_layer)})
+
+    res = train_ppo(model, spec["task"], cfg, seed=spec["seed"], on_eval=on_eval)
     # the trained robot (its best evaluation's weights), a parent for experiments/transfer.py
     weights.save(model, Path(spec["path"]).with_suffix(".safetensors"), {
         "fitness": repr(res.fitness), "eval_update": res.best_update,
@@ -101,7 +115,11 @@ def train_one(spec: dict) -> dict:
     result.update(method=method, policy=overrides, ppo=ppo_keys, body_rows=body.tolist(),
                   curve=[[e["update"], e["eval_return"]] for e in res.curve],
                   train_return=[[e["update"], e["train_return"]] for e in res.curve],
-                  wall_s=round(res.wall_time, 1), sim_steps=res.sim_steps)
+                  wall_s=round(res.wall_time, 1), sim_steps=res.sim_steps,
+                  state_dependence=diagnosis)
+    if spec.get("expect_curve") is not None and spec["expect_curve"] != result["curve"]:
+        raise RuntimeError(f"{spec['path']}: the rerun's curve {result['curve']} is not the "
+                           f"stored one {spec['expect_curve']}")
     atomic_write_json(spec["path"], result)
     return result
 
@@ -189,6 +207,9 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (one core each)")
     ap.add_argument("--out", default="results/learning_compare")
     ap.add_argument("--summary-only", action="store_true")
+    ap.add_argument("--diagnose", action="store_true",
+                    help="also rerun stored runs that lack the state-dependence measures "
+                         "(each rerun must give its stored curve again)")
     ap.add_argument("--summary-bodies", help="summarise only these bodies (e.g. walker); "
                                              "written as OUT/summary-<bodies>.md/json")
     args = ap.parse_args(argv)
@@ -204,11 +225,16 @@ def main(argv=None):
                 for task in tasks:
                     for variant in variants:
                         path = run_path(out, task, variant, bname, seed)
-                        if not path.exists():
-                            specs.append({"task": task, "variant": variant, "body": bname,
-                                          "body_array": body.tolist(), "seed": seed,
-                                          "updates": args.updates, "every": args.every,
-                                          "path": str(path)})
+                        expect = None
+                        if path.exists():
+                            stored = json.loads(path.read_text())
+                            if not args.diagnose or "state_dependence" in stored:
+                                continue
+                            expect = stored["curve"]  # the rerun must give the same curve
+                        specs.append({"task": task, "variant": variant, "body": bname,
+                                      "body_array": body.tolist(), "seed": seed,
+                                      "updates": args.updates, "every": args.every,
+                                      "path": str(path), "expect_curve": expect})
         print(f"{len(specs)} runs to do, {args.jobs} at a time", flush=True)
         start = time.perf_counter()
         with mp.get_context("spawn").Pool(args.jobs, maxtasksperchild=1) as pool:

@@ -8,6 +8,8 @@ actuators and node features x [B, N, F] (graph.py / envs.py):
     h     = ELU(GATConv(x_n, edges, e))                 [B, N, H*C], e = edge offsets in voxels
             (``gat_layers`` rounds of it; ``edge_messages`` adds W_m e_ji to each message)
     g     = mean_nodes(h)                               [B, H*C]
+            (``pooling: moments``: [mean_nodes(h), mean_nodes(r_x h), mean_nodes(r_y h)],
+            r = each node's rest position relative to the rest centre, in voxels: [B, 3 H*C])
     critic= Linear_1(tanh MLP'(g)) -> value             [B]   (``critic_head: pooled``)
 
 and one of two actor heads (``actor_head``):
@@ -53,6 +55,7 @@ METHODS = ("gat-local", "gat-global", "mlp-transfer", "mlp")
 ACTOR_HEADS = ("rows", "shared")
 CRITIC_HEADS = ("pooled", "shared")
 NODE_NORMS = ("channel", "node")
+POOLINGS = ("mean", "moments")
 
 
 @contextlib.contextmanager
@@ -111,6 +114,10 @@ class PolicyConfig:
     critic_head: str = "pooled"
     """GAT critic readout: 'pooled' (the paper's: pooled vector -> MLP -> value) or 'shared'
     (the actor's shared readout per actuator, averaged over actuators)"""
+    pooling: str = "mean"
+    """GAT pooled vector g, for the actor and the critic: 'mean' (the paper's: mean of the node
+    embeddings) or 'moments' (that, and the means of the embeddings weighted by each node's
+    rest position, x and y, relative to the body's rest centre: [B, 3 H*C])"""
 
     def __post_init__(self):
         if self.actor_head not in ACTOR_HEADS:
@@ -119,6 +126,8 @@ class PolicyConfig:
         if self.node_norm not in NODE_NORMS:
             raise ValueError(f"policy.node_norm must be one of {NODE_NORMS}, "
                              f"got {self.node_norm!r}")
+        if self.pooling not in POOLINGS:
+            raise ValueError(f"policy.pooling must be one of {POOLINGS}, got {self.pooling!r}")
         if self.critic_head not in CRITIC_HEADS:
             raise ValueError(f"policy.critic_head must be one of {CRITIC_HEADS}, "
                              f"got {self.critic_head!r}")
@@ -241,6 +250,14 @@ class ActorCritic(nn.Module):
         """Raw observations -> value [B]."""
         raise NotImplementedError
 
+    def actor_parts(self, obs: Tensor) -> dict[str, Tensor]:
+        """Return the actor's intermediate vectors (diagnostics.py).
+
+        ``mean`` [B, A]; ``hidden``, the last hidden layer its output layer reads; for a GAT
+        ``pooled`` [B, D], the mean of the node embeddings.
+        """
+        raise NotImplementedError
+
     def update_normalizer(self, obs: Tensor) -> None:
         self.obs_norm.update(obs)
 
@@ -298,6 +315,10 @@ class MLPActorCritic(ActorCritic):
         z = self.obs_norm(obs)
         return self.actor_out(self.actor_body(z)), self.critic_out(self.critic_body(z)).squeeze(-1)
 
+    def actor_parts(self, obs):
+        hidden = self.actor_body(self.obs_norm(obs))
+        return {"mean": self.actor_out(hidden), "hidden": hidden}
+
 
 class GATActorCritic(ActorCritic):
     obs_kind = "graph"
@@ -334,10 +355,16 @@ class GATActorCritic(ActorCritic):
             for a, nodes in enumerate(corners.tolist()):
                 pick[a, nodes] = 1.0 / len(nodes)
             self.register_buffer("actuator_nodes", pick, persistent=False)
-        readout = 2 * width if self.shared_head else width
-        self.actor_body = _mlp(readout, config.hidden)
+        if config.pooling == "moments":  # [N, 3]: 1, and each node's rest x and y (voxels)
+            rest = self.graph_info.rest_positions() * EDGE_SCALE
+            weights = np.concatenate([np.ones((n, 1)), rest - rest.mean(axis=0)], axis=1)
+            self.register_buffer("pool_weights", torch.as_tensor(weights.T / n,
+                                                                 dtype=torch.float32),
+                                 persistent=False)
+        pooled = width * (3 if config.pooling == "moments" else 1)
+        self.actor_body = _mlp(pooled + width if self.shared_head else pooled, config.hidden)
         self.actor_out = _head(config.hidden[-1], 1 if self.shared_head else num_actuators, 0.01)
-        self.critic_body = _mlp(2 * width if self.shared_critic else width, config.hidden)
+        self.critic_body = _mlp(pooled + width if self.shared_critic else pooled, config.hidden)
         self.critic_out = _head(config.hidden[-1], 1, 1.0)
 
     BODY_FREE = ("actor_gat", "critic_gat", "actor_gat_more", "critic_gat_more", "actor_body",
@@ -364,25 +391,39 @@ class GATActorCritic(ActorCritic):
             h = F.elu(gat(conv, self.graph, h, pos, EDGE_SCALE))
         return h
 
+    def _pool(self, h: Tensor) -> Tensor:
+        """Node embeddings [B, N, D] -> g [B, D] (``mean``) or [B, 3D] (``moments``)."""
+        if self.config.pooling == "mean":
+            return h.mean(dim=1)
+        return (self.pool_weights @ h).flatten(1)   # [B, 3, D]: mean, x- and y-weighted
+
     def _per_actuator(self, h: Tensor) -> Tensor:
-        """Node embeddings [B, N, D] -> [pooled, actuator voxel's corner mean] [B, A, 2D]."""
+        """Node embeddings [B, N, D] -> [g, actuator voxel's corner mean] [B, A, |g| + D]."""
         local = self.actuator_nodes @ h
-        return torch.cat([h.mean(dim=1, keepdim=True).expand_as(local), local], dim=-1)
+        g = self._pool(h).unsqueeze(1)
+        return torch.cat([g.expand(-1, local.shape[1], -1), local], dim=-1)
 
     def _actor_readout(self, h: Tensor) -> Tensor:
         """Node embeddings [B, N, D] -> action mean [B, A]."""
         if not self.shared_head:
-            return self.actor_out(self.actor_body(h.mean(dim=1)))
+            return self.actor_out(self.actor_body(self._pool(h)))
         return self.actor_out(self.actor_body(self._per_actuator(h))).squeeze(-1)
 
     def _critic_readout(self, h: Tensor) -> Tensor:
         if not self.shared_critic:
-            return self.critic_out(self.critic_body(h.mean(dim=1))).squeeze(-1)
+            return self.critic_out(self.critic_body(self._pool(h))).squeeze(-1)
         return self.critic_out(self.critic_body(self._per_actuator(h))).squeeze(-1).mean(-1)
 
     def actor(self, obs):
         x, e = self._inputs(obs)
         return self._actor_readout(self._node_embeddings(self._layers("actor"), x, e))
+
+    def actor_parts(self, obs):
+        x, e = self._inputs(obs)
+        h = self._node_embeddings(self._layers("actor"), x, e)
+        hidden = self.actor_body(self._per_actuator(h) if self.shared_head else self._pool(h))
+        return {"mean": self.actor_out(hidden).squeeze(-1) if self.shared_head else
+                self.actor_out(hidden), "hidden": hidden, "pooled": self._pool(h)}
 
     def critic(self, obs):
         x, e = self._inputs(obs)

@@ -37,7 +37,8 @@ def _client(**kw):
 
 @pytest.mark.parametrize("method, policy", [("mlp", {}), ("gat-local", {}),
                                             ("gat-local", {"actor_head": "shared",
-                                                           "node_norm": "node"})])
+                                                           "node_norm": "node",
+                                                           "pooling": "moments"})])
 def test_training_through_the_bridge_equals_training_in_process(bridge, ros_here, method,
                                                                  policy):
     body = random_body((4, 4), np.random.default_rng(4))

@@ -98,7 +98,8 @@ def test_attention_is_a_distribution_over_each_nodes_neighbours_and_itself(rng):
 
 @pytest.mark.parametrize("keys", [
     {}, {"gat_layers": 2}, {"edge_messages": True},
-    {"gat_layers": 3, "edge_messages": True, "critic_head": "shared", "actor_head": "shared"}])
+    {"gat_layers": 3, "edge_messages": True, "critic_head": "shared", "actor_head": "shared"},
+    {"pooling": "moments", "actor_head": "shared"}])
 def test_the_fused_actor_critic_path_equals_two_gatconv_calls(rng, keys):
     from codesign_ros.policies import PolicyConfig, make_actor_critic
     body = random_body((5, 5), rng)
@@ -110,3 +111,32 @@ def test_the_fused_actor_critic_path_equals_two_gatconv_calls(rng, keys):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(fast.actor(obs), slow.actor(obs), atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(fast.critic(obs), slow.critic(obs), atol=1e-5, rtol=1e-5)
+
+
+def test_moment_pooling_weights_each_embedding_by_its_nodes_rest_position(rng):
+    from codesign_ros.envs import EDGE_SCALE
+    from codesign_ros.policies import PolicyConfig, make_actor_critic
+    body = random_body((5, 5), rng)
+    model = make_actor_critic("gat-local", body, "Thrower-v0", PolicyConfig(pooling="moments"),
+                              seed=1)
+    n = model.graph.num_nodes
+    rest = model.graph_info.rest_positions() * EDGE_SCALE
+    r = torch.as_tensor(rest - rest.mean(axis=0), dtype=torch.float32)     # [N, 2] voxels
+    h = torch.randn(4, n, 64)
+    g = model._pool(h)
+    assert g.shape == (4, 3 * 64)
+    torch.testing.assert_close(g[:, :64], h.mean(dim=1))                  # the paper's g
+    torch.testing.assert_close(g[:, 64:128], (h * r[:, 0, None]).mean(dim=1))
+    torch.testing.assert_close(g[:, 128:], (h * r[:, 1, None]).mean(dim=1))
+    # the body-mean-zero part of a node signal, which the plain mean cancels, survives:
+    # embeddings that grow with the node's rest x give a nonzero x-moment and a zero mean
+    tilt = r[:, 0, None].expand(n, 64).unsqueeze(0)
+    assert torch.allclose(model._pool(tilt)[:, :64], torch.zeros(64), atol=1e-6)
+    assert (model._pool(tilt)[:, 64:128] > 0.1).all()
+    # nothing but the log-std and the output rows depends on the body: weights transfer
+    other = make_actor_critic("gat-local", random_body((5, 5), rng), "Thrower-v0",
+                              PolicyConfig(pooling="moments"), seed=1)
+    for name in ("actor_body", "critic_body", "critic_out"):
+        assert all(a.shape == b.shape for a, b in zip(getattr(model, name).parameters(),
+                                                       getattr(other, name).parameters()))
+    assert "pool_weights" not in model.state_dict()

@@ -72,6 +72,9 @@ CONTROLLERS = {  # method, PolicyConfig keys
     "gat-global/shared": ("gat-global", {"actor_head": "shared"}),
     "gat-local/rows+edge-msg+2layers+critic-shared": (
         "gat-local", {"edge_messages": True, "gat_layers": 2, "critic_head": "shared"}),
+    "gat-local/rows+moments": ("gat-local", {"pooling": "moments"}),
+    "gat-global/shared+node-norm+moments": (
+        "gat-global", {"actor_head": "shared", "node_norm": "node", "pooling": "moments"}),
     "mlp-transfer": ("mlp-transfer", {}),
 }
 
