@@ -183,6 +183,64 @@ def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
     return summary, "\n".join(lines) + "\n"
 
 
+def summarize_diagnosis(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
+    """Summarize the state dependence of each policy at its last evaluation (diagnostics.py).
+
+    Per task and variant, over the runs that recorded it: the gain of the deterministic return
+    over update 0; each actuator's std over time of the action mean (averaged); the share of
+    that movement kept when the body's configuration is frozen at its time mean; for the
+    pooled vector g and the head's last hidden layer, std over time against std across units;
+    and the correlation over runs between the gain and the action's std over time.
+    """
+    runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
+    runs = [r for r in runs if "state_dependence" in r and (bodies is None or
+                                                            r["body"] in bodies)]
+    lines = ["| task | variant | runs | gain | action std over time | kept, configuration "
+             "frozen | g: time / units | hidden: time / units | corr(gain, action std) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    summary: dict = {}
+    for task in tasks:
+        for variant in variants:
+            rs = [r for r in runs if r["task"] == task and r["variant"] == variant]
+            if not rs:
+                continue
+            last = [r["state_dependence"][-1] for r in rs]
+            gain = np.array([r["curve"][-1][1] - r["curve"][0][1] for r in rs])
+            act = np.array([d["action_std_time"] for d in last])
+            kept = np.array([d["action_std_time_frozen"] / d["action_std_time"]
+                             if d["action_std_time"] > 0 else np.nan for d in last])
+            split = {k: np.array([d[k]["ratio"] for d in last if k in d and d[k]["ratio"]])
+                     for k in ("pooled", "hidden")}
+            corr = float(np.corrcoef(gain, act)[0, 1]) if len(rs) > 2 and act.std() > 0 \
+                and gain.std() > 0 else None
+            row = {"runs": len(rs), "gain": _ms(gain), "action_std_time": _ms(act),
+                   "kept_frozen": _ms(kept), "pooled_ratio": _ms(split["pooled"]),
+                   "hidden_ratio": _ms(split["hidden"]), "corr_gain_action_std": corr,
+                   "per_run": [{"body": r["body"], "seed": r["seed"], "gain": float(g),
+                                "action_std_time": float(a), "kept_frozen": float(k)}
+                               for r, g, a, k in zip(rs, gain, act, kept)]}
+            summary.setdefault(task, {})[variant] = row
+            cells = [_fmt_ms(row[k]) for k in ("gain", "action_std_time", "kept_frozen",
+                                               "pooled_ratio", "hidden_ratio")]
+            lines.append(f"| {task} | {variant} | {len(rs)} | " + " | ".join(cells)
+                         + f" | {_fmt(corr)} |")
+    return summary, "\n".join(lines) + "\n"
+
+
+def _ms(x) -> dict | None:
+    """Mean and sample std (ddof=1) of the finite values of x, or None."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return None
+    return {"mean": float(x.mean()), "std": float(x.std(ddof=1)) if len(x) > 1 else 0.0,
+            "n": int(len(x))}
+
+
+def _fmt_ms(m) -> str:
+    return "—" if m is None else f"{m['mean']:.3f} ± {m['std']:.3f}"
+
+
 def _last_and_gain(rs) -> tuple[float | None, float | None]:
     """Mean return at each run's last evaluation, and mean gain over its first."""
     if not rs:
@@ -246,6 +304,10 @@ def main(argv=None):
     only = args.summary_bodies.split(",") if args.summary_bodies else None
     summary, md = summarize(out, variants, tasks, only)
     write_summary(out, summary, md, "summary" + (f"-{'-'.join(only)}" if only else ""))
+    diagnosis, md = summarize_diagnosis(out, variants, tasks, only)
+    if diagnosis:
+        write_summary(out, diagnosis, md,
+                      "diagnosis" + (f"-{'-'.join(only)}" if only else ""))
     return summary
 
 
