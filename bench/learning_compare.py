@@ -118,8 +118,8 @@ def train_one(spec: dict) -> dict:
                   wall_s=round(res.wall_time, 1), sim_steps=res.sim_steps,
                   state_dependence=diagnosis)
     if spec.get("expect_curve") is not None and spec["expect_curve"] != result["curve"]:
-        raise RuntimeError(f"{spec['path']}: the rerun's curve {result['curve']} is not the "
-                           f"stored one {spec['expect_curve']}")
+        # kept, and said in the run's line and the summary: a rerun must reproduce its run
+        result["stored_curve_differs"] = spec["expect_curve"]
     atomic_write_json(spec["path"], result)
     return result
 
@@ -198,7 +198,7 @@ def summarize_diagnosis(out: Path, variants, tasks, bodies=None) -> tuple[dict, 
     lines = ["| task | variant | runs | gain | action std over time | kept, configuration "
              "frozen | g: time / units | hidden: time / units | corr(gain, action std) |",
              "|---|---|---|---|---|---|---|---|---|"]
-    summary: dict = {}
+    summary: dict = {"tasks": {}}
     for task in tasks:
         for variant in variants:
             rs = [r for r in runs if r["task"] == task and r["variant"] == variant]
@@ -219,11 +219,16 @@ def summarize_diagnosis(out: Path, variants, tasks, bodies=None) -> tuple[dict, 
                    "per_run": [{"body": r["body"], "seed": r["seed"], "gain": float(g),
                                 "action_std_time": float(a), "kept_frozen": float(k)}
                                for r, g, a, k in zip(rs, gain, act, kept)]}
-            summary.setdefault(task, {})[variant] = row
+            summary["tasks"].setdefault(task, {})[variant] = row
             cells = [_fmt_ms(row[k]) for k in ("gain", "action_std_time", "kept_frozen",
                                                "pooled_ratio", "hidden_ratio")]
             lines.append(f"| {task} | {variant} | {len(rs)} | " + " | ".join(cells)
                          + f" | {_fmt(corr)} |")
+    differ = [f"{r['task']} {r['variant']} {r['body']} seed {r['seed']}" for r in runs
+              if "stored_curve_differs" in r]
+    if differ:
+        lines.append(f"\nReruns that did not reproduce their stored curve: {', '.join(differ)}")
+    summary["reruns_not_reproduced"] = differ
     return summary, "\n".join(lines) + "\n"
 
 
@@ -300,12 +305,14 @@ def main(argv=None):
                 print(f"[{k + 1}/{len(specs)} {time.perf_counter() - start:.0f}s] {r['task']} "
                       f"{r['variant']} {r['body']} seed {r['seed']}: "
                       + " ".join(f"{u}:{v:.2f}" for u, v in r["curve"])
-                      + f" ({r['wall_s']:.0f}s)", flush=True)
+                      + f" ({r['wall_s']:.0f}s)"
+                      + (f" NOT THE STORED CURVE {r['stored_curve_differs']}"
+                         if "stored_curve_differs" in r else ""), flush=True)
     only = args.summary_bodies.split(",") if args.summary_bodies else None
     summary, md = summarize(out, variants, tasks, only)
     write_summary(out, summary, md, "summary" + (f"-{'-'.join(only)}" if only else ""))
     diagnosis, md = summarize_diagnosis(out, variants, tasks, only)
-    if diagnosis:
+    if diagnosis["tasks"]:
         write_summary(out, diagnosis, md,
                       "diagnosis" + (f"-{'-'.join(only)}" if only else ""))
     return summary

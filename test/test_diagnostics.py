@@ -104,6 +104,22 @@ def test_the_learning_benchmark_records_the_diagnosis_without_changing_training(
     model = make_actor_critic("gat-local", BODY, "Walker-v0", seed=derive_seed(1, 7))
     res = train_ppo(model, "Walker-v0", PPOConfig(num_updates=2, eval_interval=1), seed=1)
     assert [[e["update"], e["eval_return"]] for e in res.curve] == first["curve"]
-    # a rerun that does not give its stored curve is an error, not a silent overwrite
-    with pytest.raises(RuntimeError, match="not the stored one"):
-        bench.train_one({**spec, "expect_curve": [[0, 0.0]]})
+    # a rerun that does not give its stored curve says so in its file, and in the summary
+    again = bench.train_one({**spec, "expect_curve": first["curve"]})
+    assert "stored_curve_differs" not in again and again["curve"] == first["curve"]
+    other = bench.train_one({**spec, "expect_curve": [[0, 0.0]]})
+    assert other["stored_curve_differs"] == [[0, 0.0]]
+    summary, md = bench.summarize_diagnosis(_tree(tmp_path, other), ["gat-local/rows"],
+                                            ["Walker-v0"])
+    assert summary["reruns_not_reproduced"] == ["Walker-v0 gat-local/rows b seed 1"]
+    assert "did not reproduce" in md
+    assert summary["tasks"]["Walker-v0"]["gat-local/rows"]["runs"] == 1
+
+
+def _tree(tmp_path, run: dict):
+    """A benchmark folder holding one run file, as learning_compare lays them out."""
+    out = tmp_path / "bench"
+    path = out / "runs" / run["task"] / run["variant"].replace("/", "_") / "b-seed1.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(run))
+    return out
