@@ -37,6 +37,7 @@ def test_paper_config_gives_pusher_its_larger_budget():
     ("policy:\n  actor_head: columns\n", "policy.actor_head must be one of"),
     ("policy:\n  node_norm: batch\n", "policy.node_norm must be one of"),
     ("policy:\n  critic_head: rows\n", "policy.critic_head must be one of"),
+    ("policy:\n  pooling: max\n", "policy.pooling must be one of"),
     ("policy:\n  gat_layers: 0\n", "policy.gat_layers must be an integer >= 1"),
     ("policy:\n  gat_layers: two\n", "policy.gat_layers must be an integer"),
     ("policy:\n  edge_messages: maybe\n", "policy.edge_messages must be true or false"),

@@ -40,7 +40,8 @@ def _check_run(out, cfg):
 @pytest.mark.parametrize("method, policy", [
     ("gat-local", {}), ("gat-global", {}), ("mlp-transfer", {}), ("mlp", {}),
     ("gat-local", {"actor_head": "shared", "node_norm": "node"}),
-    ("gat-global", {"actor_head": "shared"})])
+    ("gat-global", {"actor_head": "shared"}),
+    ("gat-local", {"node_norm": "node", "pooling": "moments"})])
 @pytest.mark.codesign
 def test_a_smoke_codesign_runs_to_the_end(method, policy, tmp_path):
     cfg = load_config(SMOKE, method=method)

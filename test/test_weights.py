@@ -4,17 +4,19 @@ import torch
 
 from codesign_ros import weights
 from codesign_ros.morphology import random_body
-from codesign_ros.policies import make_actor_critic
+from codesign_ros.policies import PolicyConfig, make_actor_critic
 
 
-@pytest.mark.parametrize("method", ["gat-global", "mlp"])
-def test_weights_round_trip_through_safetensors(method, rng, tmp_path):
+@pytest.mark.parametrize("method, policy", [("gat-global", {}), ("mlp", {}),
+                                            ("gat-local", {"pooling": "moments",
+                                                           "node_norm": "node"})])
+def test_weights_round_trip_through_safetensors(method, policy, rng, tmp_path):
     body = random_body((5, 5), rng)
-    model = make_actor_critic(method, body, "Catcher-v0", seed=1)
+    model = make_actor_critic(method, body, "Catcher-v0", PolicyConfig(**policy), seed=1)
     path = tmp_path / "w.safetensors"
     weights.save(model, path, {"robot_id": "7"})
     back = weights.load(path)
-    assert back.method == method and back.task == "Catcher-v0"
+    assert back.method == method and back.task == "Catcher-v0" and back.config == model.config
     np.testing.assert_array_equal(back.body, body)
     for (k, a), (_, b) in zip(model.state_dict().items(), back.state_dict().items()):
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=k)
