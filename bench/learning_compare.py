@@ -127,7 +127,7 @@ def train_one(spec: dict) -> dict:
 def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
     """Summarize the runs under ``out``: return the summary and its markdown table.
 
-    Per task and variant: mean and std over runs of the deterministic return at each
+    Per task and variant: mean and sample std over runs of the deterministic return at each
     evaluation, and two comparisons with the MLP at the last update: the ratio of mean returns
     (meaningful where returns are positive) and the ratio of mean gains over update 0 (what
     learning added; meaningful where returns start negative, as on Carrier-v1).
@@ -156,7 +156,7 @@ def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
             for u in updates:
                 vals = [v for r in rs for uu, v in r["curve"] if uu == u]
                 if vals:
-                    stats[u] = (float(np.mean(vals)), float(np.std(vals)), len(vals))
+                    stats[u] = (float(np.mean(vals)), _sd(vals), len(vals))
             last, gain = _last_and_gain(rs)
             ratio = last / mlp[0] if mlp[0] else None
             gain_ratio = gain / mlp[1] if mlp[1] else None
@@ -172,14 +172,14 @@ def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
                 "return": {str(u): {"mean": m, "std": sd, "n": n}
                            for u, (m, sd, n) in stats.items()},
                 "last_over_mlp": ratio, "gain_over_mlp_gain": gain_ratio,
-                "best": {"mean": float(np.mean(best)), "std": float(np.std(best))},
+                "best": {"mean": float(np.mean(best)), "std": _sd(best)},
                 "best_gain_over_mlp_best_gain": best_ratio,
                 "wall_s_mean": float(np.mean([r["wall_s"] for r in rs]))}
             cells = [f"{stats[u][0]:.2f} ± {stats[u][1]:.2f}" if u in stats else "—"
                      for u in updates]
             lines.append(f"| {task} | {variant} | {len(rs)} | " + " | ".join(cells)
                          + f" | {_fmt(ratio)} | {_fmt(gain_ratio)} | {np.mean(best):.2f} ± "
-                         f"{np.std(best):.2f} | {_fmt(best_ratio)} |")
+                         f"{_sd(best):.2f} | {_fmt(best_ratio)} |")
     return summary, "\n".join(lines) + "\n"
 
 
@@ -230,6 +230,14 @@ def summarize_diagnosis(out: Path, variants, tasks, bodies=None) -> tuple[dict, 
         lines.append(f"\nReruns that did not reproduce their stored curve: {', '.join(differ)}")
     summary["reruns_not_reproduced"] = differ
     return summary, "\n".join(lines) + "\n"
+
+
+def _sd(x) -> float:
+    """Return the sample std (ddof=1; 0 for one value).
+
+    Over 2-9 runs the population std understates the spread.
+    """
+    return float(np.std(x, ddof=1)) if len(x) > 1 else 0.0
 
 
 def _ms(x) -> dict | None:
