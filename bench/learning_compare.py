@@ -188,16 +188,18 @@ def summarize_diagnosis(out: Path, variants, tasks, bodies=None) -> tuple[dict, 
 
     Per task and variant, over the runs that recorded it: the gain of the deterministic return
     over update 0; each actuator's std over time of the action mean (averaged); the share of
-    that movement kept when the body's configuration is frozen at its time mean; for the
-    pooled vector g and the head's last hidden layer, std over time against std across units;
+    that movement kept when the body's configuration is frozen at its time mean, and the same
+    share of the pooled vector g's movement; for g and the head's last hidden layer, std over
+    time against std across units;
     and the correlation over runs between the gain and the action's std over time.
     """
     runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
     runs = [r for r in runs if "state_dependence" in r and (bodies is None or
                                                             r["body"] in bodies)]
     lines = ["| task | variant | runs | gain | action std over time | kept, configuration "
-             "frozen | g: time / units | hidden: time / units | corr(gain, action std) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "frozen | g kept, frozen | g: time / units | hidden: time / units | "
+             "corr(gain, action std) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     summary: dict = {"tasks": {}}
     for task in tasks:
         for variant in variants:
@@ -211,17 +213,21 @@ def summarize_diagnosis(out: Path, variants, tasks, bodies=None) -> tuple[dict, 
                              if d["action_std_time"] > 0 else np.nan for d in last])
             split = {k: np.array([d[k]["ratio"] for d in last if k in d and d[k]["ratio"]])
                      for k in ("pooled", "hidden")}
+            g_kept = np.array([d["pooled"]["std_time_frozen"] / d["pooled"]["std_time"]
+                               for d in last if "pooled" in d and d["pooled"]["std_time"] > 0])
             corr = float(np.corrcoef(gain, act)[0, 1]) if len(rs) > 2 and act.std() > 0 \
                 and gain.std() > 0 else None
             row = {"runs": len(rs), "gain": _ms(gain), "action_std_time": _ms(act),
-                   "kept_frozen": _ms(kept), "pooled_ratio": _ms(split["pooled"]),
+                   "kept_frozen": _ms(kept), "pooled_kept_frozen": _ms(g_kept),
+                   "pooled_ratio": _ms(split["pooled"]),
                    "hidden_ratio": _ms(split["hidden"]), "corr_gain_action_std": corr,
                    "per_run": [{"body": r["body"], "seed": r["seed"], "gain": float(g),
                                 "action_std_time": float(a), "kept_frozen": float(k)}
                                for r, g, a, k in zip(rs, gain, act, kept)]}
             summary["tasks"].setdefault(task, {})[variant] = row
             cells = [_fmt_ms(row[k]) for k in ("gain", "action_std_time", "kept_frozen",
-                                               "pooled_ratio", "hidden_ratio")]
+                                               "pooled_kept_frozen", "pooled_ratio",
+                                               "hidden_ratio")]
             lines.append(f"| {task} | {variant} | {len(rs)} | " + " | ".join(cells)
                          + f" | {_fmt(corr)} |")
     differ = [f"{r['task']} {r['variant']} {r['body']} seed {r['seed']}" for r in runs
