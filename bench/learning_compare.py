@@ -70,6 +70,22 @@ def variant(name: str) -> tuple[str, dict, dict]:
 TASKS = ("Walker-v0", "Carrier-v1")
 
 
+# two-sided 95% quantiles of Student's t for 1..30 degrees of freedom
+T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+        2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+        2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+
+def interval95(values) -> tuple[float, float, float]:
+    """(mean, low, high): the mean and its 95% t-interval."""
+    v = np.asarray(values, dtype=np.float64)
+    m = float(v.mean())
+    if len(v) < 2:
+        return m, float("nan"), float("nan")
+    half = (T975[len(v) - 2] if len(v) - 1 <= len(T975) else 1.96) * v.std(ddof=1) / np.sqrt(len(v))
+    return m, m - half, m + half
+
+
 def bodies(n_random: int, seed: int = 2026) -> dict[str, np.ndarray]:
     from codesign_ros.morphology import random_body
     rng = np.random.default_rng(seed)
@@ -140,8 +156,9 @@ def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
         table.setdefault(r["task"], {}).setdefault(r["variant"], []).append(r)
     summary: dict = {"tasks": {}}
     lines = ["| task | variant | runs | " + " | ".join(f"update {u}" for u in updates)
-             + " | last / MLP | gain / MLP gain | best (fitness) | best gain / MLP's |",
-             "|---|---|---|" + "---|" * len(updates) + "---|---|---|---|"]
+             + " | last / MLP | gain / MLP gain | best (fitness) | best gain / MLP's | "
+             "last - MLP's, paired (95% interval) |",
+             "|---|---|---|" + "---|" * len(updates) + "---|---|---|---|---|"]
     for task in tasks:
         per = table.get(task, {})
         mlp = _last_and_gain(per.get("mlp", []))
@@ -164,6 +181,7 @@ def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
             best_gain = float(np.mean([max(v for _, v in r["curve"]) - r["curve"][0][1]
                                        for r in rs]))
             best_ratio = best_gain / mlp_best_gain if mlp_best_gain else None
+            paired = _paired_to_mlp(rs, per.get("mlp", []))
             if not (mlp[0] or 0) > 0:
                 ratio = None  # a ratio of returns means nothing where the MLP's is not positive
             summary["tasks"][task][variant] = {
@@ -174,12 +192,13 @@ def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
                 "last_over_mlp": ratio, "gain_over_mlp_gain": gain_ratio,
                 "best": {"mean": float(np.mean(best)), "std": _sd(best)},
                 "best_gain_over_mlp_best_gain": best_ratio,
+                "last_minus_mlp_paired": paired,
                 "wall_s_mean": float(np.mean([r["wall_s"] for r in rs]))}
             cells = [f"{stats[u][0]:.2f} ± {stats[u][1]:.2f}" if u in stats else "—"
                      for u in updates]
             lines.append(f"| {task} | {variant} | {len(rs)} | " + " | ".join(cells)
                          + f" | {_fmt(ratio)} | {_fmt(gain_ratio)} | {np.mean(best):.2f} ± "
-                         f"{_sd(best):.2f} | {_fmt(best_ratio)} |")
+                         f"{_sd(best):.2f} | {_fmt(best_ratio)} | {_fmt_paired(paired)} |")
     return summary, "\n".join(lines) + "\n"
 
 
@@ -258,6 +277,21 @@ def _ms(x) -> dict | None:
 
 def _fmt_ms(m) -> str:
     return "—" if m is None else f"{m['mean']:.3f} ± {m['std']:.3f}"
+
+
+def _paired_to_mlp(rs, mlp) -> dict | None:
+    """Mean and 95% t-interval of (last return - the MLP's) over the same bodies and seeds."""
+    theirs = {(r["body"], r["seed"]): r["curve"][-1][1] for r in mlp}
+    diffs = [r["curve"][-1][1] - theirs[(r["body"], r["seed"])] for r in rs
+             if (r["body"], r["seed"]) in theirs]
+    if len(diffs) < 2 or rs is mlp:
+        return None
+    m, lo, hi = interval95(diffs)
+    return {"mean": m, "low": lo, "high": hi, "n": len(diffs)}
+
+
+def _fmt_paired(p) -> str:
+    return "—" if p is None else f"{p['mean']:+.2f} [{p['low']:+.2f}, {p['high']:+.2f}]"
 
 
 def _last_and_gain(rs) -> tuple[float | None, float | None]:

@@ -46,8 +46,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
 sys.path.insert(0, str(ROOT / "experiments"))
 from bench_ppo import BODY  # noqa: E402
-from learning_compare import VARIANTS, variant, write_summary  # noqa: E402
-from transfer import interval95  # noqa: E402
+from learning_compare import VARIANTS, interval95, variant, write_summary  # noqa: E402
 
 METHODS = ("mlp", "mlp-transfer", "gat-local/rows", "gat-global/rows")
 TAG_BODY, TAG_TRAIN, TAG_INIT = 71, 72, 73   # derive_seed tags of a chain's draws

@@ -33,22 +33,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
-from learning_compare import VARIANTS, variant, write_summary  # noqa: E402
-
-# two-sided 95% quantiles of Student's t for 1..30 degrees of freedom
-T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
-        2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
-        2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
-
-
-def interval95(values) -> tuple[float, float, float]:
-    """(mean, low, high): the mean and its 95% t-interval."""
-    v = np.asarray(values, dtype=np.float64)
-    m = float(v.mean())
-    if len(v) < 2:
-        return m, float("nan"), float("nan")
-    half = (T975[len(v) - 2] if len(v) - 1 <= len(T975) else 1.96) * v.std(ddof=1) / np.sqrt(len(v))
-    return m, m - half, m + half
+from learning_compare import VARIANTS, interval95, variant, write_summary  # noqa: E402
 
 
 def _seed(*parts) -> int:
