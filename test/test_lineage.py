@@ -59,7 +59,9 @@ def test_the_mlps_fresh_control_is_the_same_job_as_mlps_child(chains):
     from codesign_ros.config import load_config
     mlp, transfer = _chain(out, "mlp"), _chain(out, "mlp-transfer")
     controls = lineage.controls(out, transfer)
-    assert controls == mlp["generations"]       # mlp's own chain, generation by generation
+    # mlp's own chain, generation by generation (generation 0 the transfer chain's own run of
+    # the same job: the same numbers, its own wall time)
+    assert _timeless(controls) == _timeless(mlp["generations"])
     cfg = load_config(ROOT / "config" / "smoke.yaml", task="Walker-v0")
     cfg = cfg.replace(ppo=cfg.ppo.__class__(**{**cfg.ppo.__dict__, "num_updates": 2,
                                               "eval_interval": 1}))
