@@ -101,7 +101,6 @@ def make_job(cfg, name: str, body, seed: int, g: int, init_weights: bytes | None
     each generation's body with the same seeds and play the same evaluation episode.
     """
     from codesign_ros.evolution import Job
-    from codesign_ros.policies import PolicyConfig
     from codesign_ros.ppo import derive_seed
     method, policy, ppo, _ = controller(name)
     if init_weights is None and method == "mlp-transfer":
@@ -109,9 +108,7 @@ def make_job(cfg, name: str, body, seed: int, g: int, init_weights: bytes | None
     return Job(job_id=f"{name}-g{g}", robot_id=g, task=cfg.task, method=method, body=body,
                seed=derive_seed(seed, TAG_TRAIN, g),
                ppo=dataclasses.replace(cfg.ppo, **ppo),
-               policy=dataclasses.asdict(dataclasses.replace(PolicyConfig(), **{
-                   **dataclasses.asdict(cfg.policy), **policy,
-                   "hidden": tuple(cfg.policy.hidden)})),
+               policy=dataclasses.asdict(dataclasses.replace(cfg.policy, **policy)),
                init_weights=init_weights, init_seed=derive_seed(seed, TAG_INIT, g))
 
 
