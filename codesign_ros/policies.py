@@ -254,7 +254,7 @@ class ActorCritic(nn.Module):
         """Return the actor's intermediate vectors (diagnostics.py).
 
         ``mean`` [B, A]; ``hidden``, the last hidden layer its output layer reads; for a GAT
-        ``pooled`` [B, D], the mean of the node embeddings.
+        ``pooled``, its pooled vector g ([B, D], or [B, 3D] with ``pooling: moments``).
         """
         raise NotImplementedError
 
