@@ -140,7 +140,15 @@ def train_one(spec: dict) -> dict:
     return result
 
 
-def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
+def load_runs(out: Path, bodies=None, seeds=None, diagnosed=False) -> list[dict]:
+    """The stored runs under ``out``, of these bodies and seeds only where given."""
+    runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
+    return [r for r in runs if (bodies is None or r["body"] in bodies)
+            and (seeds is None or r["seed"] in seeds)
+            and (not diagnosed or "state_dependence" in r)]
+
+
+def summarize(out: Path, variants, tasks, bodies=None, seeds=None) -> tuple[dict, str]:
     """Summarize the runs under ``out``: return the summary and its markdown table.
 
     Per task and variant: mean and sample std over runs of the deterministic return at each
@@ -148,8 +156,7 @@ def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
     (meaningful where returns are positive) and the ratio of mean gains over update 0 (what
     learning added; meaningful where returns start negative, as on Carrier-v1).
     """
-    runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
-    runs = [r for r in runs if bodies is None or r["body"] in bodies]
+    runs = load_runs(out, bodies, seeds)
     updates = sorted({u for r in runs for u, _ in r["curve"]})
     table: dict = {}
     for r in runs:
@@ -202,7 +209,8 @@ def summarize(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
     return summary, "\n".join(lines) + "\n"
 
 
-def summarize_diagnosis(out: Path, variants, tasks, bodies=None) -> tuple[dict, str]:
+def summarize_diagnosis(out: Path, variants, tasks, bodies=None,
+                        seeds=None) -> tuple[dict, str]:
     """Summarize the state dependence of each policy at its last evaluation (diagnostics.py).
 
     Per task and variant, over the runs that recorded it: the gain of the deterministic return
@@ -212,9 +220,7 @@ def summarize_diagnosis(out: Path, variants, tasks, bodies=None) -> tuple[dict, 
     time against std across units;
     and the correlation over runs between the gain and the action's std over time.
     """
-    runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
-    runs = [r for r in runs if "state_dependence" in r and (bodies is None or
-                                                            r["body"] in bodies)]
+    runs = load_runs(out, bodies, seeds, diagnosed=True)
     lines = ["| task | variant | runs | gain | action std over time | kept, configuration "
              "frozen | g kept, frozen | g: time / units | hidden: time / units | "
              "corr(gain, action std) |",
@@ -311,7 +317,9 @@ def main(argv=None):
     ap.add_argument("--tasks", default=",".join(TASKS))
     ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
                     help=f"of: {', '.join(VARIANTS)}")
-    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--seeds", default="0,1,2",
+                    help="seeds to run and to summarise; other than 0,1,2 the summary is "
+                         "written as OUT/summary-seeds<list>.md/json")
     ap.add_argument("--random-bodies", type=int, default=2)
     ap.add_argument("--updates", type=int, default=60)
     ap.add_argument("--every", type=int, default=20)
@@ -329,9 +337,10 @@ def main(argv=None):
     if unknown:
         ap.error(f"unknown variants {unknown}; known: {', '.join(VARIANTS)}")
     out = Path(args.out)
+    seeds = [int(s) for s in args.seeds.split(",")]
     if not args.summary_only:
         specs = []
-        for seed in [int(s) for s in args.seeds.split(",")]:
+        for seed in seeds:
             for bname, body in bodies(args.random_bodies).items():
                 for task in tasks:
                     for variant in variants:
@@ -357,12 +366,13 @@ def main(argv=None):
                       + (f" NOT THE STORED CURVE {r['stored_curve_differs']}"
                          if "stored_curve_differs" in r else ""), flush=True)
     only = args.summary_bodies.split(",") if args.summary_bodies else None
-    summary, md = summarize(out, variants, tasks, only)
-    write_summary(out, summary, md, "summary" + (f"-{'-'.join(only)}" if only else ""))
-    diagnosis, md = summarize_diagnosis(out, variants, tasks, only)
+    suffix = (f"-{'-'.join(only)}" if only else "") + (
+        "" if seeds == [0, 1, 2] else f"-seeds{'-'.join(map(str, seeds))}")
+    summary, md = summarize(out, variants, tasks, only, seeds)
+    write_summary(out, summary, md, "summary" + suffix)
+    diagnosis, md = summarize_diagnosis(out, variants, tasks, only, seeds)
     if diagnosis["tasks"]:
-        write_summary(out, diagnosis, md,
-                      "diagnosis" + (f"-{'-'.join(only)}" if only else ""))
+        write_summary(out, diagnosis, md, "diagnosis" + suffix)
     return summary
 
 
