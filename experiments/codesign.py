@@ -1,15 +1,25 @@
 """The co-design experiment: every method x seed on a task, each run on the system of nodes.
 
 Each run is `scripts/run_system.py` (simulator bridge + evolution manager + one trainer worker
-per core, each its own process, discovery on this machine only) with the reduced protocol of
-config/bench.yaml. Runs go seed by seed, so a stopped experiment leaves whole seeds behind;
-started again, it skips finished runs and resumes an unfinished one from its checkpoint.
+per core, each its own process, discovery on this machine only) with a protocol config
+(config/codesign.yaml: where robots learn; config/bench.yaml: the older, reduced one). Runs go
+seed by seed, so a stopped experiment leaves whole seeds behind; started again, it skips runs
+whose results are exported and resumes an unfinished one from its checkpoint.
 
-    python experiments/codesign.py --task Thrower-v0 --out runs/bench
-    python experiments/summarize_codesign.py runs/bench --out results/codesign
+    python experiments/codesign.py --task Carrier-v1 --config config/codesign.yaml \
+        --methods mlp,mlp-transfer,gat-local,gat-global,gat-local/rows+node-norm+moments \
+        --out runs/codesign --results results/codesign --commit
+    python experiments/summarize_codesign.py results/codesign/Carrier-v1/* --out results/codesign
 
-Create OUT/HOLD to hold the next run back (remove it to go on). Each run folder gets
-driver.json: the command, the exit code and the run's wall time.
+A method is one of the package's four (``mlp``, ``mlp-transfer``, ``gat-local``, ``gat-global``)
+or a GAT variant of bench/learning_compare.py's list (``gat-local/rows+node-norm+moments``): the
+variant's method with its ``policy:``/``ppo:`` keys added to the config (written beside the run
+folder as <label>-seed<k>.yaml). A run's label is its method with "/" as "_".
+
+Each finished run's small files (and robots.csv, see summarize_codesign.py) are exported to
+RESULTS/<task>/<label>-seed<k>/ at once; with --commit they are committed there and then, so the
+experiment can span sessions and machines. Create OUT/HOLD to hold the next run back (remove it
+to go on). Each run folder gets driver.json: the command, the exit code and the run's wall time.
 """
 from __future__ import annotations
 
@@ -20,6 +30,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import yaml
 
 from codesign_ros.fsutil import atomic_write_json
 from codesign_ros.policies import METHODS
@@ -39,6 +51,35 @@ def _wait_while_held(hold: Path) -> None:
         time.sleep(5)
 
 
+def label(method: str) -> str:
+    return method.replace("/", "_")
+
+
+def resolve(method: str, config: Path, dest: Path) -> tuple[str, Path]:
+    """Return (package method, config file) of an experiment method (a variant: written)."""
+    if method in METHODS:
+        return method, config
+    sys.path.insert(0, str(ROOT / "bench"))
+    from learning_compare import VARIANTS, variant
+    if method not in VARIANTS:
+        raise SystemExit(f"unknown method {method!r}: one of {', '.join(METHODS)} or a "
+                         f"variant of bench/learning_compare.py ({', '.join(VARIANTS)})")
+    base, policy, ppo = variant(method)
+    data = yaml.safe_load(config.read_text()) or {}
+    for key, extra in (("policy", policy), ("ppo", ppo)):
+        if extra:
+            data[key] = {**(data.get(key) or {}), **extra}
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest.write_text(f"# {config} with the keys of variant {method}\n"
+                    + yaml.safe_dump(data, sort_keys=True))
+    return base, dest
+
+
+def exported(results: Path, task: str, name: str, seed: int) -> bool:
+    done = results / task / f"{label(name)}-seed{seed}" / "driver.json"
+    return done.exists() and json.loads(done.read_text())["returncode"] == 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="Thrower-v0")
@@ -50,32 +91,63 @@ def main(argv=None) -> int:
     ap.add_argument("--domain", default=os.environ.get("ROS_DOMAIN_ID", "61"),
                     help="ROS_DOMAIN_ID of the runs")
     ap.add_argument("--out", default="runs/bench")
+    ap.add_argument("--results", help="export each finished run here (RESULTS/<task>/"
+                                      "<label>-seed<k>/) and skip runs exported before")
+    ap.add_argument("--commit", action="store_true",
+                    help="git commit each exported run folder as it finishes")
     args = ap.parse_args(argv)
+    if args.commit and not args.results:
+        ap.error("--commit needs --results")
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    results = Path(args.results) if args.results else None
     failed = 0
     for seed in map(int, args.seeds.split(",")):
-        for method in args.methods.split(","):
-            out = Path(args.out) / args.task / f"{method}-seed{seed}"
+        for name in args.methods.split(","):
+            out = Path(args.out) / args.task / f"{label(name)}-seed{seed}"
             done = out / "driver.json"
-            if done.exists() and json.loads(done.read_text())["returncode"] == 0:
-                print(f"[codesign] {out}: finished before; skipped", flush=True)
+            if results is not None and exported(results, args.task, name, seed):
+                print(f"[codesign] {name} seed {seed}: exported before; skipped", flush=True)
                 continue
-            _wait_while_held(Path(args.out) / "HOLD")
-            cmd = [sys.executable, str(ROOT / "scripts" / "run_system.py"), "--config",
-                   args.config, "--task", args.task, "--method", method, "--seed", str(seed),
-                   "--out", str(out), "--workers", str(args.workers)]
-            print(f"[codesign] {' '.join(cmd)}", flush=True)
-            start = time.monotonic()
-            code = subprocess.call(cmd, env=env)
-            wall = time.monotonic() - start
-            out.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(done, {"command": cmd, "returncode": code, "wall_s": round(wall, 1),
-                                     "workers": args.workers, "cpus": os.cpu_count(),
-                                     "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
-            print(f"[codesign] {method} seed {seed}: exit {code} after {wall:.0f} s", flush=True)
-            failed += code != 0
+            if done.exists() and json.loads(done.read_text())["returncode"] == 0:
+                print(f"[codesign] {out}: finished before", flush=True)
+            else:
+                _wait_while_held(Path(args.out) / "HOLD")
+                method, config = resolve(name, Path(args.config),
+                                         out.parent / f"{out.name}.yaml")
+                cmd = [sys.executable, str(ROOT / "scripts" / "run_system.py"), "--config",
+                       str(config), "--task", args.task, "--method", method, "--seed",
+                       str(seed), "--out", str(out), "--workers", str(args.workers)]
+                print(f"[codesign] {' '.join(cmd)}", flush=True)
+                start = time.monotonic()
+                code = subprocess.call(cmd, env=env)
+                wall = time.monotonic() - start
+                out.mkdir(parents=True, exist_ok=True)
+                atomic_write_json(done, {
+                    "command": cmd, "returncode": code, "wall_s": round(wall, 1),
+                    "label": label(name), "method": name, "workers": args.workers,
+                    "cpus": os.cpu_count(), "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+                print(f"[codesign] {name} seed {seed}: exit {code} after {wall:.0f} s",
+                      flush=True)
+                if code != 0:
+                    failed += 1
+                    continue
+            if results is not None:
+                export_run(out, results, args.commit)
     return 1 if failed else 0
+
+
+def export_run(run: Path, results: Path, commit: bool) -> None:
+    """Export a finished run's small files under ``results`` (and commit them)."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    from summarize_codesign import export
+    dest = Path(export(run, results)["folder"])
+    print(f"[codesign] exported {run} to {dest}", flush=True)
+    if commit:
+        subprocess.run(["git", "-C", str(ROOT), "add", "--", str(dest.resolve())], check=True)
+        subprocess.run(["git", "-C", str(ROOT), "commit", "-q", "-m",
+                        f"results: co-design run {dest.parent.name}/{dest.name}", "--",
+                        str(dest.resolve())], check=True)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import csv
 import hashlib
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,9 @@ from codesign_ros.config import config_from_dict
 from codesign_ros.evolution import Job, train_job
 from codesign_ros.fsutil import atomic_write_json
 from codesign_ros.policies import METHODS
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+from learning_compare import interval95  # noqa: E402
 
 # The paper's best fitness after 500 robots per run, mean of 3 runs (from its Thrower-v0 table).
 PAPER = {"Thrower-v0": {"gat-local": 6.258, "gat-global": 6.079, "mlp-transfer": 3.268,
@@ -112,40 +116,71 @@ def robot_rows(run: Path, config: dict, cached: dict[int, dict]) -> list[dict]:
 
 
 def export(run: Path, out: Path) -> dict:
-    """Copy run folder ``run``'s small files and robots.csv under ``out``; its summary."""
+    """Copy run folder ``run``'s small files and robots.csv under ``out``; its summary.
+
+    The folder is OUT/<task>/<label>-seed<k>/, the label being experiments/codesign.py's (in
+    driver.json: a GAT variant's name with "/" as "_") or else the method. An exported folder
+    (robots.csv, no robots/) is read as it is.
+    """
     config = json.loads((run / "config.json").read_text())
-    dest = out / config["task"] / f"{config['method']}-seed{config['seed']}"
-    dest.mkdir(parents=True, exist_ok=True)
-    for name in SMALL_FILES:
-        if (run / name).exists():
-            shutil.copyfile(run / name, dest / name)
+    driver = json.loads((run / "driver.json").read_text()) if (run / "driver.json").exists() \
+        else {}
+    name = driver.get("label", config["method"])
+    dest = out / config["task"] / f"{name}-seed{config['seed']}"
     table = dest / "robots.csv"
     cached = {}
     if table.exists():
         with open(table, newline="") as fh:
             cached = {int(r["id"]): r for r in csv.DictReader(fh)}
-    rows = robot_rows(run, config, cached)
-    with open(table, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
+    if (run / "robots").is_dir():
+        dest.mkdir(parents=True, exist_ok=True)
+        for small in SMALL_FILES:
+            if (run / small).exists() and (run / small).resolve() != (dest / small).resolve():
+                shutil.copyfile(run / small, dest / small)
+        rows = robot_rows(run, config, cached)
+        with open(table, "w", newline="") as fh:
+            writer = csv.DictWriter(fh, COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+    elif (run / "robots.csv").exists():
+        dest = run
+        with open(run / "robots.csv", newline="") as fh:
+            rows = [{c: _number(r.get(c, "")) for c in COLUMNS} for r in csv.DictReader(fh)]
+    else:
+        raise FileNotFoundError(f"{run}: neither a run folder (robots/) nor an exported one "
+                                "(robots.csv)")
     reports = [json.loads(x) for x in (run / "generations.jsonl").read_text().splitlines()]
-    driver = json.loads((run / "driver.json").read_text()) if (run / "driver.json").exists() \
-        else {}
-    return {"task": config["task"], "method": config["method"], "seed": config["seed"],
+    # env steps of every robot trained up to the end of each generation
+    steps = [int(sum(x["env_steps"] for x in rows if int(x["born"]) <= r["generation"]))
+             for r in reports]
+    return {"task": config["task"], "method": name, "seed": config["seed"],
             "folder": str(dest), "generations": len(reports), "robots": len(rows),
             "budget": config.get("robots_by_task", {}).get(config["task"], config["robots"]),
             "population": config["population_size"],
             "updates": config["ppo"]["num_updates"],
             "steps_per_update": config["ppo"]["num_steps"] * config["ppo"]["num_envs"],
             "best_per_generation": [r["best_fitness"] for r in reports],
+            "env_steps_per_generation": steps,
             "final_best": reports[-1]["best_fitness"], "wall_s": driver.get("wall_s"),
             "workers": driver.get("workers"), "rows": rows}
 
 
+def _number(text: str):
+    """Return a robots.csv cell as written: an int, a float, or the text (a body, or "")."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def _ms(values, fmt: str = ".3f") -> str:
+    """Mean ± sample std (ddof=1: over 2-3 seeds the population std understates the spread)."""
     v = np.asarray(values, dtype=float)
-    return f"{v.mean():{fmt}} ± {v.std():{fmt}}" if len(v) else "—"
+    if not len(v):
+        return "—"
+    return f"{v.mean():{fmt}} ± {(v.std(ddof=1) if len(v) > 1 else 0.0):{fmt}}"
 
 
 def _groups(runs: list[dict]):
@@ -164,10 +199,22 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                   f"{g['steps_per_update']} steps")
         finals = [r["final_best"] for r in group]
         paper = PAPER.get(task, {}).get(method)
+        mlp = {r["seed"]: r["final_best"] for r in runs
+               if (r["task"], r["method"]) == (task, "mlp")}
+        diffs = [r["final_best"] - mlp[r["seed"]] for r in group if r["seed"] in mlp]
+        minus_mlp = None
+        if method != "mlp" and diffs:
+            m, lo, hi = interval95(diffs)
+            minus_mlp = {"mean": m, "low": lo, "high": hi, "n": len(diffs)}
         fin.append({"task": task, "method": method, "seeds": sorted(r["seed"] for r in group),
                     "final_best_mean": float(np.mean(finals)),
-                    "final_best_std": float(np.std(finals)), "final_best": finals,
-                    "paper": paper, "budget": budget})
+                    "final_best_std": float(np.std(finals, ddof=1)) if len(finals) > 1
+                    else 0.0, "final_best": finals, "minus_mlp": minus_mlp,
+                    "paper": paper, "budget": budget,
+                    "best_by_env_steps": [[int(np.mean(col)) for col in
+                                           zip(*[r["env_steps_per_generation"] for r in group])],
+                                          [float(np.mean(col)) for col in
+                                           zip(*[r["best_per_generation"] for r in group])]]})
         rows = [row for r in group for row in r["rows"]]
         kids = [row for row in rows if row["parent"] != ""]
         fresh = [row for row in rows if row["parent"] == ""]
@@ -195,15 +242,20 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                      "env_steps_per_s_per_worker": env / worker_s,
                      "sim_steps_per_s_per_worker": sim / worker_s,
                      "sim_steps_per_s_system": timed_sim / sum(walls) if walls else None})
-    md = ["### Final best fitness (mean ± std over seeds)", "",
-          "| task | method | seeds | final best | paper (500 robots) | budget here |",
-          "|---|---|---|---|---|---|"]
+    md = ["### Final best fitness (mean ± sample std over seeds)", "",
+          "Minus mlp: the difference to `mlp`'s final best on the same seed, mean and 95% "
+          "t-interval over the seeds (with 2-3 seeds the interval is wide).", "",
+          "| task | method | seeds | final best | minus mlp (95% interval) | paper (500 robots) "
+          "| budget here |", "|---|---|---|---|---|---|---|"]
     for f in fin:
         paper = "—" if f["paper"] is None else f"{f['paper']:.3f}"
+        d = f["minus_mlp"]
+        diff = "—" if d is None else (f"{d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
+                                      if d["n"] > 1 else f"{d['mean']:+.3f} (1 seed)")
         md.append(f"| {f['task']} | {f['method']} | {len(f['seeds'])} | "
-                  f"{f['final_best_mean']:.3f} ± {f['final_best_std']:.3f} | {paper} | "
+                  f"{f['final_best_mean']:.3f} ± {f['final_best_std']:.3f} | {diff} | {paper} | "
                   f"{f['budget']} |")
-    md += ["", "### Jump-start in the co-design runs (mean ± std over robots)", "",
+    md += ["", "### Jump-start in the co-design runs (mean ± sample std over robots)", "",
            "Children: initial = the return of the policy a child starts from (inherited, or "
            "fresh for mlp); fresh = the fresh policy the same job would have started from on "
            "the same body; jump-start = initial - fresh, paired per child. Improved: the share "
@@ -232,6 +284,33 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
     return "\n".join(md) + "\n", {"final": fin, "jump_start": jump, "compute": comp}
 
 
+def plot_by_env_steps(runs: list[dict], path: Path) -> None:
+    """Best fitness against cumulative env steps, per task and method: mean ± std over seeds."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    tasks = sorted({r["task"] for r in runs})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for t, method, group in _groups(runs):
+            if t != task:
+                continue
+            n = min(len(r["best_per_generation"]) for r in group)
+            steps = np.mean([r["env_steps_per_generation"][:n] for r in group], axis=0)
+            best = np.array([r["best_per_generation"][:n] for r in group])
+            mean = best.mean(axis=0)
+            sd = best.std(axis=0, ddof=1) if len(group) > 1 else np.zeros(n)
+            ax.plot(steps / 1e6, mean, marker="o", ms=3, label=f"{method} ({len(group)})")
+            ax.fill_between(steps / 1e6, mean - sd, mean + sd, alpha=0.15)
+        ax.set(title=task, xlabel="env steps of all robots trained (millions)",
+               ylabel="best fitness")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", help="run folders of experiments/codesign.py")
@@ -239,6 +318,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)   # as the trainers: one evaluation at a time, no thread pool
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     runs = []
     for run in map(Path, args.runs):
         if not (run / "generations.jsonl").exists():
@@ -247,6 +327,8 @@ def main(argv=None) -> None:
         runs.append(export(run, out))
         print(f"{run}: {runs[-1]['generations']} generations, best {runs[-1]['final_best']:.3f}")
     md, data = tables(runs)
+    if runs:
+        plot_by_env_steps(runs, out / "fitness-env-steps.png")
     (out / "summary.md").write_text(md)
     atomic_write_json(out / "summary.json", {
         **data, "runs": [{k: v for k, v in r.items() if k != "rows"} for r in runs]})

@@ -60,3 +60,40 @@ def test_summary_tables_and_exported_run_folders(summarized):
     assert jump["mlp"]["jump_start"] == [0.0] * jump["mlp"]["children"]
     md = (summarized / "summary.md").read_text()
     assert "| Thrower-v0 | gat-local | 1 |" in md and "6.258" in md
+
+
+def test_an_exported_folder_summarizes_as_its_run(summarized, tmp_path):
+    # experiments/codesign.py exports each run as it finishes and the tables are made again
+    # from the exported folders alone (robots.csv, no robots/): the same numbers
+    again = tmp_path / "again"
+    _module("summarize_codesign").main([str(summarized / "Thrower-v0" / "mlp-seed3"),
+                                        str(summarized / "Thrower-v0" / "gat-local-seed3"),
+                                        "--out", str(again)])
+    first = json.loads((summarized / "summary.json").read_text())
+    second = json.loads((again / "summary.json").read_text())
+    assert second["final"] == first["final"]
+    assert second["jump_start"] == first["jump_start"]
+    by = {f["method"]: f for f in second["final"]}
+    assert by["mlp"]["minus_mlp"] is None and by["gat-local"]["minus_mlp"]["n"] == 1
+    steps, best = by["gat-local"]["best_by_env_steps"]
+    assert steps == sorted(steps) and steps[0] > 0
+    assert best == {r["method"]: r for r in first["runs"]}["gat-local"]["best_per_generation"]
+    runs = {r["method"]: r for r in second["runs"]}
+    assert runs["gat-local"]["env_steps_per_generation"][-1] == \
+        sum(int(r["env_steps"]) for r in _rows(summarized / "Thrower-v0" / "gat-local-seed3"))
+    assert (again / "fitness-env-steps.png").stat().st_size > 0
+
+
+def test_a_variant_run_gets_its_keys_and_label(tmp_path):
+    codesign = _module("codesign")
+    method, path = codesign.resolve("gat-local/rows+node-norm+moments",
+                                    ROOT / "config" / "codesign.yaml", tmp_path / "v.yaml")
+    cfg = load_config(path, task="Carrier-v1", method=method)
+    assert method == "gat-local"
+    assert (cfg.policy.node_norm, cfg.policy.pooling) == ("node", "moments")
+    assert cfg.ppo.num_updates == load_config(ROOT / "config" / "codesign.yaml").ppo.num_updates
+    assert codesign.label("gat-local/rows+node-norm+moments") == "gat-local_rows+node-norm+moments"
+    assert codesign.resolve("mlp", ROOT / "config" / "codesign.yaml", tmp_path / "m.yaml") == \
+        ("mlp", ROOT / "config" / "codesign.yaml")
+    with pytest.raises(SystemExit, match="unknown method"):
+        codesign.resolve("gat-nothing", ROOT / "config" / "codesign.yaml", tmp_path / "x.yaml")
