@@ -228,7 +228,7 @@ def summarize(out: Path, tasks, methods) -> tuple[dict, str]:
                 fit = [r["generations"][g]["fitness"] for r in rs]
                 pairs = [(r["generations"][g], c[g]) for r, c in zip(rs, ctrl) if c[g]]
                 row = {"generation": g, "chains": len(rs),
-                       "fitness": _interval(fit),
+                       "fitness": _interval(fit), "per_chain": fit,
                        "control": _interval([c["fitness"] for _, c in pairs]),
                        "difference": _interval([e["fitness"] - c["fitness"] for e, c in pairs]),
                        "jump_start": _interval([e["initial_return"] - c["initial_return"]
@@ -257,7 +257,11 @@ def _fmt(x) -> str:
 
 
 def plot(summary: dict, path: Path) -> None:
-    """Fitness by generation (mean and 95% band over chains), each method against its control."""
+    """Fitness by generation, each method against its control.
+
+    Per method: the mean over chains (solid) with its 95% band, each chain (thin), and the
+    fresh control's mean (dotted).
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -266,6 +270,10 @@ def plot(summary: dict, path: Path) -> None:
         return
     fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4), squeeze=False)
     for ax, task in zip(axes[0], tasks):
+        seen = [v for rows in summary["tasks"][task].values() for r in rows
+                for v in r["per_chain"]]
+        pad = 0.1 * (max(seen) - min(seen) + 1e-9)
+        ax.set_ylim(min(seen) - pad, max(seen) + pad)  # the chains' range: bands may go past
         for k, (name, rows) in enumerate(summary["tasks"][task].items()):
             colour = f"C{k}"
             g = [r["generation"] for r in rows]
@@ -277,8 +285,11 @@ def plot(summary: dict, path: Path) -> None:
                 ax.plot(g, mean, style, color=colour, label=label)
                 if key == "fitness" and all(v["n"] > 1 for v in vals):
                     ax.fill_between(g, [v["low"] for v in vals], [v["high"] for v in vals],
-                                    color=colour, alpha=0.15)
-        ax.set_title(f"{task}: inherited (solid, 95% band) vs fresh control (dotted)")
+                                    color=colour, alpha=0.1)
+                    for chain in zip(*[r["per_chain"] for r in rows]):
+                        ax.plot(g, chain, "-", color=colour, lw=0.6, alpha=0.5)
+        ax.set_title(f"{task}: inherited (mean, 95% band, each chain) vs fresh control "
+                     "(dotted)", fontsize=9)
         ax.set_xlabel("generation")
         ax.set_ylabel("fitness after T updates")
         ax.legend(fontsize=7)
