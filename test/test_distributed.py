@@ -28,6 +28,14 @@ def test_two_workers_reproduce_the_single_process_run(system, smoke_reference, t
         json.loads((single / "summary.json").read_text())
     workers = {json.loads(p.read_text())["worker"] for p in (out / "robots").glob("*.json")}
     assert workers == {"w1", "w2"}
+    # the manager's status counts what its callbacks cost, by kind (bench_manager_load.py)
+    status = json.loads((out / "status.json").read_text())
+    costs, budget = status["costs_us"], load_config(SMOKE).budget
+    assert costs["result"]["n"] == budget and costs["get_job"]["n"] >= budget, costs
+    assert costs["generation"]["n"] == len((out / "generations.jsonl").read_text().splitlines())
+    assert costs["heartbeat"]["n"] >= budget and costs["timer"]["n"] >= 1, costs
+    assert all(c["mean"] > 0 and c["wall_mean"] > 0 for c in costs.values()), costs
+    assert status["cpu_s"] > 0
     for name in ("w1", "w2"):
         proc = system.procs[name]
         proc.send_signal(signal.SIGTERM)

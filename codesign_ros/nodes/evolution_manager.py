@@ -7,6 +7,11 @@ Workers call codesign/get_job (std_srvs/Trigger; the answer's message is a job J
 inherited weights from codesign/job_weights, send heartbeats on codesign/progress and the
 trained weights on codesign/results. Restarted on the same output_dir, the manager resumes.
 
+The manager counts the CPU time (``time.thread_time_ns``) and wall time of its callbacks by kind
+(get_job, heartbeat, result, a generation's bookkeeping, the 1 s timer): the status message's
+``costs_us`` (and status.json at close) say how many of each it handled and what one cost on
+average; bench/bench_manager_load.py turns them into the number of workers one core serves.
+
 Every job carries the run's id and a fresh lease token (leases.py); heartbeats and results must
 carry both, and the manager drops, with the reason in its log, any that belong to another run
 or to a node that never held the lease: two runs on one domain do not mix. Names are relative,
@@ -17,6 +22,7 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
+from time import perf_counter_ns, thread_time_ns
 
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
@@ -64,6 +70,35 @@ PARAMETERS = {
 }
 
 
+class CallbackCosts:
+    """CPU time (this thread's) and wall time of the manager's callbacks, summed by kind.
+
+    About 0.7 us a callback (two clock reads of each kind), so it is always on.
+    """
+
+    def __init__(self):
+        self.n: Counter[str] = Counter()
+        self.cpu_ns: Counter[str] = Counter()
+        self.wall_ns: Counter[str] = Counter()
+
+    @staticmethod
+    def start() -> tuple[int, int]:
+        return thread_time_ns(), perf_counter_ns()
+
+    def add(self, kind: str, started: tuple[int, int], less: tuple[int, int] = (0, 0)) -> None:
+        """Count one ``kind`` callback begun at ``started``, less ``less`` (cpu, wall ns) of it."""
+        self.n[kind] += 1
+        self.cpu_ns[kind] += thread_time_ns() - started[0] - less[0]
+        self.wall_ns[kind] += perf_counter_ns() - started[1] - less[1]
+
+    def summary(self) -> dict:
+        """{kind: {n, mean (CPU us), wall_mean (us), cpu_ms (total)}}."""
+        return {kind: {"n": n, "mean": round(self.cpu_ns[kind] / n / 1e3, 1),
+                       "wall_mean": round(self.wall_ns[kind] / n / 1e3, 1),
+                       "cpu_ms": round(self.cpu_ns[kind] / 1e6, 1)}
+                for kind, n in sorted(self.n.items())}
+
+
 class EvolutionManager(Node):
     def __init__(self):
         super().__init__("evolution_manager")
@@ -72,6 +107,8 @@ class EvolutionManager(Node):
         self.broken = False   # a write to the run folder failed: stop, and write nothing more
         self.dropped: Counter[str] = Counter()   # messages not taken, by reason (in the status)
         self.lease_events: Counter[str] = Counter()  # leases expired / given back (in the status)
+        self.costs = CallbackCosts()
+        self._generation_ns = (0, 0)   # (cpu, wall) of the generations finished in a callback
         self.max_blob = int(p["max_blob_bytes"])
         self.exit_when_done = bool(p["exit_when_done"])
         cfg = load_config(p["config"] or None, task=p["task"], method=p["method"],
@@ -116,16 +153,35 @@ class EvolutionManager(Node):
 
     # ---- the run -----------------------------------------------------------------------------
     def _advance(self) -> None:
-        """Finish generations whose robots are all trained; queue the newborns."""
+        """Finish generations whose robots are all trained; queue the newborns.
+
+        What finishing them costs (CPU and wall) is counted as ``generation``, and kept in
+        ``_generation_ns`` so that the result that completed them is counted without it.
+        """
+        started = self.costs.start()
+        finished = False
         while not self.run.finished and self.run.generation_complete():
-            report = self.run.finish_generation()
-            self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
-            self.viz.log_generation(report, self.run.config.task, self.run.config.method)
-            self._publish_best(report)
-            self.get_logger().info(
-                f"generation {report['generation']}: best {report['best_fitness']:.3f} mean "
-                f"{report['mean_fitness']:.3f} ({report['robots_trained']}/"
-                f"{self.run.config.budget} robots)")
+            self._finish_generation()
+            finished = True
+        self._queue_newborns()
+        if finished:
+            before = self.costs.cpu_ns["generation"], self.costs.wall_ns["generation"]
+            self.costs.add("generation", started)
+            self._generation_ns = (
+                self._generation_ns[0] + self.costs.cpu_ns["generation"] - before[0],
+                self._generation_ns[1] + self.costs.wall_ns["generation"] - before[1])
+
+    def _finish_generation(self) -> None:
+        report = self.run.finish_generation()
+        self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
+        self.viz.log_generation(report, self.run.config.task, self.run.config.method)
+        self._publish_best(report)
+        self.get_logger().info(
+            f"generation {report['generation']}: best {report['best_fitness']:.3f} mean "
+            f"{report['mean_fitness']:.3f} ({report['robots_trained']}/"
+            f"{self.run.config.budget} robots)")
+
+    def _queue_newborns(self) -> None:
         for robot in self.run.newborns():
             self.book.add(robot.job_id)
             if robot.id not in self.announced:
@@ -182,6 +238,13 @@ class EvolutionManager(Node):
 
     # ---- callbacks ---------------------------------------------------------------------------
     def on_get_job(self, request, response):
+        started = self.costs.start()
+        try:
+            return self._on_get_job(response)
+        finally:
+            self.costs.add("get_job" if response.success else "get_job_refused", started)
+
+    def _on_get_job(self, response):
         self._expire()
         lease = self.book.lease()
         if lease is None:
@@ -208,6 +271,13 @@ class EvolutionManager(Node):
         return response
 
     def on_progress(self, msg: String) -> None:
+        started = self.costs.start()
+        try:
+            self._on_progress(msg)
+        finally:
+            self.costs.add("heartbeat", started)
+
+    def _on_progress(self, msg: String) -> None:
         try:
             beat = decode_json("heartbeat", msg.data)
         except WireError as exc:
@@ -234,6 +304,13 @@ class EvolutionManager(Node):
             self.dropped["heartbeat without the lease"] += 1
 
     def on_result(self, msg: UInt8MultiArray) -> None:
+        started, self._generation_ns = self.costs.start(), (0, 0)
+        try:
+            self._on_result(msg)
+        finally:  # the generations it finished are counted apart
+            self.costs.add("result", started, self._generation_ns)
+
+    def _on_result(self, msg: UInt8MultiArray) -> None:
         try:
             result = JobResult.from_blob(bytes(msg.data), self.max_blob)
         except WireError as exc:
@@ -295,8 +372,12 @@ class EvolutionManager(Node):
                                       "the queue")
 
     def on_timer(self) -> None:
-        self._expire()
-        self._publish_status()
+        started = self.costs.start()
+        try:
+            self._expire()
+            self._publish_status()
+        finally:
+            self.costs.add("timer", started)
 
     def _publish_status(self) -> None:
         status = self._status()
@@ -324,6 +405,9 @@ class EvolutionManager(Node):
                        "released": self.lease_events["released"]},
             "resumed": self.run.resumed,
             "idle_s": round(idle, 1) if waiting else 0.0,
+            # what its callbacks cost (CPU and wall us each, by kind) and the process's CPU
+            # time, for bench/bench_manager_load.py
+            "costs_us": self.costs.summary(), "cpu_s": round(time.process_time(), 3),
         }
 
     def close(self) -> None:
