@@ -87,6 +87,7 @@ class Lease:
     claimed: bool = False
     offered_at: float = 0.0
     offers: set[str] = field(default_factory=set)  # tokens handed out while it was unclaimed
+    seq: int = field(default=0, repr=False, compare=False)  # order it joined the book's leases
 
 
 class LeaseBook:
@@ -99,6 +100,10 @@ class LeaseBook:
     out again, with another token, and the first token to claim it holds it. Unclaimed leases
     also expire after ``claim_timeout`` (at most the lease timeout); claimed ones after
     ``lease_timeout`` without a heartbeat.
+
+    Every operation is O(1) but ``expire()`` when a lease is due (O(leases)) and ``lease()``
+    with the queue empty (O(unclaimed leases)): the manager calls them on every get_job, and
+    heartbeats come from every worker every second.
     """
 
     def __init__(self, lease_timeout: float, clock=time.monotonic, key: LeaseKey | None = None,
@@ -114,10 +119,34 @@ class LeaseBook:
         self.leases: dict[str, Lease] = {}  # jobs being trained
         self.done: set[str] = set()
         self._attempts: dict[str, int] = {}
+        self._queued: set[str] = set()      # the queue's jobs, to look up
+        self._unclaimed: dict[str, Lease] = {}  # the leases not claimed yet
+        self._due = float("inf")            # no lease's deadline is earlier
+        self._seq = 0
+
+    def _hold(self, lease: Lease) -> Lease:
+        """Put ``lease`` in the book's leases."""
+        self._seq += 1
+        lease.seq = self._seq
+        self.leases[lease.job_id] = lease
+        if not lease.claimed:
+            self._unclaimed[lease.job_id] = lease
+        self._due = min(self._due, lease.deadline)
+        return lease
+
+    def _drop(self, job_id: str) -> Lease:
+        """Take ``job_id``'s lease out of the book's leases."""
+        self._unclaimed.pop(job_id, None)
+        return self.leases.pop(job_id)
+
+    def _dequeue(self, job_id: str) -> None:
+        self.queue.remove(job_id)
+        self._queued.discard(job_id)
 
     def add(self, job_id: str) -> None:
-        if job_id not in self.done and job_id not in self.leases and job_id not in self.queue:
+        if job_id not in self.done and job_id not in self.leases and job_id not in self._queued:
             self.queue.append(job_id)
+            self._queued.add(job_id)
 
     def lease(self, worker: str = "?") -> Lease | None:
         """Return the next queued job with a fresh token, or None (call expire() first).
@@ -127,24 +156,25 @@ class LeaseBook:
         """
         now = self.clock()
         if not self.queue:
-            stale = [lease for lease in self.leases.values()
-                     if not lease.claimed and now - lease.offered_at >= self.reoffer_after]
+            stale = [lease for lease in self._unclaimed.values()
+                     if now - lease.offered_at >= self.reoffer_after]
             if not stale:
                 return None
-            lease = min(stale, key=lambda held: held.offered_at)
+            # the first of self.leases among those offered longest ago
+            lease = min(stale, key=lambda held: (held.offered_at, held.seq))
             lease.token = self.key.mint(lease.job_id)
             lease.offers.add(lease.token)
             lease.offered_at, lease.worker = now, worker
             lease.deadline = now + self.claim_timeout
+            self._due = min(self._due, lease.deadline)
             lease.attempts = self._attempts[lease.job_id] = lease.attempts + 1
             return lease
         job_id = self.queue.pop(0)
+        self._queued.discard(job_id)
         self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
         token = self.key.mint(job_id)
-        lease = Lease(job_id, worker, now + self.claim_timeout, self._attempts[job_id], token,
-                      offered_at=now, offers={token})
-        self.leases[job_id] = lease
-        return lease
+        return self._hold(Lease(job_id, worker, now + self.claim_timeout,
+                                self._attempts[job_id], token, offered_at=now, offers={token}))
 
     @staticmethod
     def _holds(lease: Lease | None, token: str) -> bool:
@@ -158,14 +188,18 @@ class LeaseBook:
         restart, or expired while the worker was slow) claims the job back.
         """
         lease = self.leases.get(job_id)
-        if lease is None and job_id in self.queue and self.key.verify(job_id, token):
-            self.queue.remove(job_id)
-            lease = self.leases[job_id] = Lease(job_id, worker, 0.0,
-                                                self._attempts.get(job_id, 0), token)
+        if lease is None and job_id in self._queued and self.key.verify(job_id, token):
+            self._dequeue(job_id)
+            lease = self._hold(Lease(job_id, worker, self.clock() + self.timeout,
+                                     self._attempts.get(job_id, 0), token, claimed=True))
         if not self._holds(lease, token):
             return False
-        lease.worker, lease.claimed, lease.token, lease.offers = worker, True, token, set()
-        lease.deadline = self.clock() + self.timeout
+        if not lease.claimed:
+            del self._unclaimed[job_id]
+        lease.worker, lease.claimed, lease.token = worker, True, token
+        if lease.offers:
+            lease.offers = set()
+        lease.deadline = self.clock() + self.timeout  # later than it was: _due still holds
         return True
 
     def release(self, job_id: str, token: str) -> bool:
@@ -173,8 +207,9 @@ class LeaseBook:
         lease = self.leases.get(job_id)
         if not self._holds(lease, token):
             return False
-        del self.leases[job_id]
+        self._drop(job_id)
         self.queue.insert(0, job_id)
+        self._queued.add(job_id)
         return True
 
     def complete(self, job_id: str, token: str) -> str:
@@ -187,20 +222,25 @@ class LeaseBook:
             return "forged"
         if job_id in self.done:
             return "duplicate"
-        if job_id not in self.leases and job_id not in self.queue:
+        if job_id not in self.leases and job_id not in self._queued:
             return "unknown"
-        self.leases.pop(job_id, None)
-        if job_id in self.queue:
-            self.queue.remove(job_id)
+        if job_id in self.leases:
+            self._drop(job_id)
+        if job_id in self._queued:
+            self._dequeue(job_id)
         self.done.add(job_id)
         return "accepted"
 
     def expire(self) -> list[Lease]:
         now = self.clock()
+        if not self._due < now:  # no deadline has passed (deadlines only move later)
+            return []
         expired = [lease for lease in self.leases.values() if lease.deadline < now]
         for lease in expired:
-            del self.leases[lease.job_id]
+            self._drop(lease.job_id)
             self.queue.append(lease.job_id)
+            self._queued.add(lease.job_id)
+        self._due = min((lease.deadline for lease in self.leases.values()), default=float("inf"))
         return expired
 
     @property

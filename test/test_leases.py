@@ -137,3 +137,145 @@ def test_a_released_lease_is_next_in_line():
     lease = book.lease("w1")
     assert book.release("a", lease.token)
     assert book.lease("w2").job_id == "a"
+
+
+class _Reference:
+    """LeaseBook as it was before its operations were made O(1): the plain scans."""
+
+    def __init__(self, timeout, clock, key, claim_timeout=15.0, reoffer_after=1.0):
+        from codesign_ros.leases import Lease
+        self.Lease, self.timeout, self.clock, self.key = Lease, timeout, clock, key
+        self.claim_timeout, self.reoffer_after = min(claim_timeout, timeout), reoffer_after
+        self.queue, self.leases, self.done, self._attempts = [], {}, set(), {}
+
+    def add(self, job_id):
+        if job_id not in self.done and job_id not in self.leases and job_id not in self.queue:
+            self.queue.append(job_id)
+
+    def lease(self, worker="?"):
+        now = self.clock()
+        if not self.queue:
+            stale = [lease for lease in self.leases.values()
+                     if not lease.claimed and now - lease.offered_at >= self.reoffer_after]
+            if not stale:
+                return None
+            lease = min(stale, key=lambda held: held.offered_at)
+            lease.token = self.key.mint(lease.job_id)
+            lease.offers.add(lease.token)
+            lease.offered_at, lease.worker = now, worker
+            lease.deadline = now + self.claim_timeout
+            lease.attempts = self._attempts[lease.job_id] = lease.attempts + 1
+            return lease
+        job_id = self.queue.pop(0)
+        self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
+        token = self.key.mint(job_id)
+        lease = self.Lease(job_id, worker, now + self.claim_timeout, self._attempts[job_id],
+                           token, offered_at=now, offers={token})
+        self.leases[job_id] = lease
+        return lease
+
+    def _holds(self, lease, token):
+        return lease is not None and (token == lease.token or
+                                      (not lease.claimed and token in lease.offers))
+
+    def heartbeat(self, job_id, token, worker="?"):
+        lease = self.leases.get(job_id)
+        if lease is None and job_id in self.queue and self.key.verify(job_id, token):
+            self.queue.remove(job_id)
+            lease = self.leases[job_id] = self.Lease(job_id, worker, 0.0,
+                                                     self._attempts.get(job_id, 0), token)
+        if not self._holds(lease, token):
+            return False
+        lease.worker, lease.claimed, lease.token, lease.offers = worker, True, token, set()
+        lease.deadline = self.clock() + self.timeout
+        return True
+
+    def release(self, job_id, token):
+        if not self._holds(self.leases.get(job_id), token):
+            return False
+        del self.leases[job_id]
+        self.queue.insert(0, job_id)
+        return True
+
+    def complete(self, job_id, token):
+        if not self.key.verify(job_id, token):
+            return "forged"
+        if job_id in self.done:
+            return "duplicate"
+        if job_id not in self.leases and job_id not in self.queue:
+            return "unknown"
+        self.leases.pop(job_id, None)
+        if job_id in self.queue:
+            self.queue.remove(job_id)
+        self.done.add(job_id)
+        return "accepted"
+
+    def expire(self):
+        now = self.clock()
+        expired = [lease for lease in self.leases.values() if lease.deadline < now]
+        for lease in expired:
+            del self.leases[lease.job_id]
+            self.queue.append(lease.job_id)
+        return expired
+
+
+class _CountingKey(LeaseKey):
+    """Tokens from a counter: two books minting in the same order get the same tokens."""
+
+    def __init__(self):
+        super().__init__("r" * 32, b"s" * 32)
+        self.n = 0
+
+    def mint(self, job_id):
+        self.n += 1
+        nonce = f"{self.n:016x}"
+        return f"{nonce}.{self._mac(job_id, nonce)}"
+
+
+def _state(book):
+    return (list(book.queue), sorted(book.done),
+            [(j, lease.worker, lease.deadline, lease.attempts, lease.token, lease.claimed,
+              lease.offered_at, sorted(lease.offers)) for j, lease in book.leases.items()])
+
+
+def test_the_book_does_what_the_plain_scans_did():
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    jobs = st.sampled_from(["a", "b", "c", "d"])
+    ops = st.lists(st.one_of(
+        st.tuples(st.just("add"), jobs), st.tuples(st.just("lease"), st.sampled_from("xy")),
+        st.tuples(st.just("beat"), st.integers(0, 30), jobs),
+        st.tuples(st.just("release"), st.integers(0, 30), jobs),
+        st.tuples(st.just("complete"), st.integers(0, 30), jobs),
+        st.tuples(st.just("expire")), st.tuples(st.just("tick"), st.sampled_from([0, 0.5, 1, 4]))),
+        max_size=60)
+
+    @settings(max_examples=300, deadline=None, database=None)
+    @given(ops)
+    def check(ops):
+        clock = Clock()
+        new = LeaseBook(5.0, clock, key=_CountingKey(), claim_timeout=3.0)
+        old = _Reference(5.0, clock, _CountingKey(), claim_timeout=3.0)
+        tokens = ["forged.x"]  # every token handed out so far, by index (mod their number)
+        for op in ops:
+            if op[0] == "tick":
+                clock.t += op[1]
+                continue
+            if op[0] in ("beat", "release", "complete"):
+                token = tokens[op[1] % len(tokens)]
+                args = (op[2], token, "w") if op[0] == "beat" else (op[2], token)
+                name = "heartbeat" if op[0] == "beat" else op[0]
+                assert getattr(new, name)(*args) == getattr(old, name)(*args), op
+            elif op[0] == "lease":
+                a, b = new.lease(op[1]), old.lease(op[1])
+                assert (a and (a.job_id, a.token)) == (b and (b.job_id, b.token)), op
+                if a:
+                    tokens.append(a.token)
+            elif op[0] == "expire":
+                assert [x.job_id for x in new.expire()] == [x.job_id for x in old.expire()]
+            else:
+                new.add(op[1])
+                old.add(op[1])
+            assert _state(new) == _state(old), op
+    check()
