@@ -6,6 +6,7 @@ import sys
 import time
 
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
@@ -30,6 +31,16 @@ def sim_topic(bridge: str, leaf: str) -> str:
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
+# What the manager takes from every worker: heartbeats (each worker, each second), results and
+# get_job calls. A reader's KEEP_LAST history is one for all the writers, so a burst from many
+# workers at once (a generation's start: every idle worker asks for a job; or the manager busy
+# with a generation's bookkeeping for 0.1 s while 1,000 workers beat) overran depth 50 for the
+# topics and the services' default 10 for get_job: the oldest were dropped unseen (a lost
+# get_job call leaves its worker waiting 10 s; a lost result costs a lease's expiry and a
+# retraining). 1000 holds a second of 1,000 workers' heartbeats; the depth is only a bound,
+# memory is taken for what is actually queued. Writers keep their own depth (RELIABLE).
+INBOX = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                   history=HistoryPolicy.KEEP_LAST)
 # State a late joiner needs (the latest generation, pending job weights) is kept by DDS.
 LATCHED = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -109,13 +120,21 @@ def run_node(make_node, args=None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous = {s: signal.signal(s, lambda *_: stop.append(True))
                 for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
+    node = executor = None
     try:
         node = make_node()
+        # one executor, the node added once: rclpy.spin_once(node) adds and removes the node on
+        # every call, and each time the executor builds its wait set again and takes one
+        # callback from it (about 0.1-0.3 ms a message, as much as a heartbeat's own work)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
         while not stop and not node.finished and rclpy.ok():
-            rclpy.spin_once(node, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
         return node.exit_code
     finally:
+        if executor is not None:
+            executor.remove_node(node)
+            executor.shutdown(timeout_sec=0)
         if node is not None:
             node.close()
             time.sleep(0.2)  # let DDS deliver what close() published
