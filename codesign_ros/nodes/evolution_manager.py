@@ -29,7 +29,7 @@ from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
 from ..config import ConfigError, load_config
-from ..evolution import CoDesign, Job, JobResult
+from ..evolution import CoDesign, Job, JobResult, Robot
 from ..fsutil import atomic_write_json
 from ..leases import LeaseBook
 from ..policies import METHODS
@@ -40,13 +40,13 @@ from .common import (
     BEST_ROBOT,
     GENERATIONS,
     GET_JOB,
+    INBOX,
     JOB_WEIGHTS,
     LATCHED,
     LATEST,
     NEWBORNS,
     POPULATION,
     PROGRESS,
-    RELIABLE,
     RESULTS,
     STATUS,
     declare,
@@ -131,6 +131,8 @@ class EvolutionManager(Node):
         self.key = self.run.key
         self.book = LeaseBook(float(p["lease_timeout_s"]), key=self.key)
         self.jobs: dict[str, Job] = {}   # job_id -> the job, made once
+        self.newborns: dict[str, Robot] = {}  # job_id -> the robot, of the current generation
+        self.population_changed = False  # a robot trained since the population was published
         self.last_lease = time.monotonic()
         self.pub_weights = self.create_publisher(UInt8MultiArray, JOB_WEIGHTS, LATCHED)
         self.pub_gen = self.create_publisher(String, GENERATIONS, LATCHED)
@@ -140,9 +142,9 @@ class EvolutionManager(Node):
         self.pub_population = self.create_publisher(String, POPULATION, LATEST)
         self.pub_newborns = self.create_publisher(String, NEWBORNS, LATCHED)
         self.announced: set[int] = set()  # newborns published
-        self.create_service(Trigger, GET_JOB, self.on_get_job)
-        self.create_subscription(UInt8MultiArray, RESULTS, self.on_result, RELIABLE)
-        self.create_subscription(String, PROGRESS, self.on_progress, RELIABLE)
+        self.create_service(Trigger, GET_JOB, self.on_get_job, qos_profile=INBOX)
+        self.create_subscription(UInt8MultiArray, RESULTS, self.on_result, INBOX)
+        self.create_subscription(String, PROGRESS, self.on_progress, INBOX)
         self.create_timer(1.0, self.on_timer)
         for report in self.run.reports:
             self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
@@ -152,9 +154,11 @@ class EvolutionManager(Node):
                                "workers")
 
     # ---- the run -----------------------------------------------------------------------------
-    def _advance(self) -> None:
+    def _advance(self, queue: bool = True) -> None:
         """Finish generations whose robots are all trained; queue the newborns.
 
+        ``queue`` False: only if a generation finished (a result came in; else the queue and
+        the population have not changed, and the timer publishes the population's fitness).
         What finishing them costs (CPU and wall) is counted as ``generation``, and kept in
         ``_generation_ns`` so that the result that completed them is counted without it.
         """
@@ -163,7 +167,8 @@ class EvolutionManager(Node):
         while not self.run.finished and self.run.generation_complete():
             self._finish_generation()
             finished = True
-        self._queue_newborns()
+        if finished or queue:
+            self._queue_newborns()
         if finished:
             before = self.costs.cpu_ns["generation"], self.costs.wall_ns["generation"]
             self.costs.add("generation", started)
@@ -182,7 +187,8 @@ class EvolutionManager(Node):
             f"{self.run.config.budget} robots)")
 
     def _queue_newborns(self) -> None:
-        for robot in self.run.newborns():
+        self.newborns = {robot.job_id: robot for robot in self.run.newborns()}
+        for robot in self.newborns.values():
             self.book.add(robot.job_id)
             if robot.id not in self.announced:
                 self.announced.add(robot.id)
@@ -204,11 +210,11 @@ class EvolutionManager(Node):
 
     def _job(self, job_id: str) -> Job:
         if job_id not in self.jobs:
-            robot = next(r for r in self.run.newborns() if r.job_id == job_id)
-            self.jobs[job_id] = self.run.make_job(robot)
+            self.jobs[job_id] = self.run.make_job(self.newborns[job_id])
         return self.jobs[job_id]
 
     def _publish_population(self) -> None:
+        self.population_changed = False
         run = self.run
         robots = [run.robots[i] for i in run.population]
         self.pub_population.publish(String(data=encode_json("population", {
@@ -348,8 +354,10 @@ class EvolutionManager(Node):
                                f"{result.fitness:.3f} ({self.run.robots_trained}/"
                                f"{self.run.config.budget})")
         self.jobs.pop(result.job_id, None)
+        self.newborns.pop(result.job_id, None)
+        self.population_changed = True
         try:
-            self._advance()
+            self._advance(queue=False)
         except OSError as exc:
             self._stop_on_write_error(exc)
 
@@ -375,6 +383,8 @@ class EvolutionManager(Node):
         started = self.costs.start()
         try:
             self._expire()
+            if self.population_changed:  # at most once a second: it is the whole population
+                self._publish_population()
             self._publish_status()
         finally:
             self.costs.add("timer", started)
