@@ -245,6 +245,7 @@ class CoDesign:
         self.finished = False
         self.resumed = False
         self.key: LeaseKey | None = None   # the run's identity, once its folder exists
+        self._trained = 0                  # robots trained (robots_trained), counted
 
     # ---- creation and persistence -----------------------------------------------------------
     @classmethod
@@ -277,6 +278,7 @@ class CoDesign:
                 raise ConfigError(f"{path}: unsupported checkpoint version {data.get('version')}")
             state = cls(config_from_dict(data["config"]), path.parent)
             state.robots = {int(r["id"]): Robot(**r) for r in data["robots"]}
+            state._trained = sum(r.trained for r in state.robots.values())
             state.population = [int(i) for i in data["population"]]
             state.generation, state.next_id = int(data["generation"]), int(data["next_id"])
             state.seen = set(data["seen"])
@@ -381,7 +383,9 @@ class CoDesign:
             return False
         if not math.isfinite(result.fitness):
             raise ValueError(f"job {result.job_id}: fitness {result.fitness} is not finite")
-        atomic_write_bytes(self.robot_dir() / f"{robot.id}.safetensors", result.weights)
+        # the folder's fsync after the second file makes both renames durable (one, not two)
+        atomic_write_bytes(self.robot_dir() / f"{robot.id}.safetensors", result.weights,
+                           sync_dir=False)
         atomic_write_json(self.robot_dir() / f"{robot.id}.json", {
             "id": robot.id, "job_id": robot.job_id, "body": robot.body, "parent": robot.parent,
             "generation": robot.generation, "fitness": result.fitness,
@@ -394,6 +398,7 @@ class CoDesign:
         return True
 
     def _mark_trained(self, robot: Robot, fitness: float, initial_return: float) -> None:
+        self._trained += not robot.trained
         robot.fitness = float(fitness)
         robot.initial_return = float(initial_return)
 
@@ -410,10 +415,10 @@ class CoDesign:
     # ---- generations -------------------------------------------------------------------------
     @property
     def robots_trained(self) -> int:
-        return sum(r.trained for r in self.robots.values())
+        return self._trained  # once per result and per status: not a walk over every robot
 
     def generation_complete(self) -> bool:
-        return not self.newborns()
+        return all(self.robots[i].trained for i in self.population)
 
     def ranked(self) -> list[Robot]:
         return sorted((self.robots[i] for i in self.population),

@@ -7,8 +7,12 @@ import tempfile
 from pathlib import Path
 
 
-def atomic_write_bytes(path, data: bytes, private: bool = False) -> None:
-    """Write ``data`` to ``path`` atomically; ``private``: mode 0600 from the first byte."""
+def atomic_write_bytes(path, data: bytes, private: bool = False, sync_dir: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically; ``private``: mode 0600 from the first byte.
+
+    ``sync_dir`` False leaves the folder's fsync (which makes the rename durable) to the next
+    write in the same folder that does it: two files written one after the other need one.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)  # mode 0600
@@ -25,6 +29,8 @@ def atomic_write_bytes(path, data: bytes, private: bool = False) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    if not sync_dir:
+        return
     dir_fd = os.open(path.parent, os.O_RDONLY)
     try:
         os.fsync(dir_fd)
@@ -32,5 +38,6 @@ def atomic_write_bytes(path, data: bytes, private: bool = False) -> None:
         os.close(dir_fd)
 
 
-def atomic_write_json(path, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+def atomic_write_json(path, obj, sync_dir: bool = True) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode(),
+                       sync_dir=sync_dir)
