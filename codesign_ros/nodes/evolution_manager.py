@@ -73,30 +73,37 @@ PARAMETERS = {
 class CallbackCosts:
     """CPU time (this thread's) and wall time of the manager's callbacks, summed by kind.
 
-    About 0.7 us a callback (two clock reads of each kind), so it is always on.
+    About 1 us a callback (two clock reads of each kind), so it is always on.
     """
 
     def __init__(self):
-        self.n: Counter[str] = Counter()
-        self.cpu_ns: Counter[str] = Counter()
-        self.wall_ns: Counter[str] = Counter()
+        self.sums: dict[str, list[int]] = {}  # kind -> [n, cpu ns, wall ns]
 
     @staticmethod
     def start() -> tuple[int, int]:
         return thread_time_ns(), perf_counter_ns()
 
-    def add(self, kind: str, started: tuple[int, int], less: tuple[int, int] = (0, 0)) -> None:
-        """Count one ``kind`` callback begun at ``started``, less ``less`` (cpu, wall ns) of it."""
-        self.n[kind] += 1
-        self.cpu_ns[kind] += thread_time_ns() - started[0] - less[0]
-        self.wall_ns[kind] += perf_counter_ns() - started[1] - less[1]
+    def add(self, kind: str, started: tuple[int, int],
+            less: tuple[int, int] = (0, 0)) -> tuple[int, int]:
+        """Count one ``kind`` callback begun at ``started``, less ``less`` (cpu, wall ns) of it.
+
+        Returns its (cpu, wall) ns.
+        """
+        cpu = thread_time_ns() - started[0] - less[0]
+        wall = perf_counter_ns() - started[1] - less[1]
+        sums = self.sums.get(kind)
+        if sums is None:
+            sums = self.sums[kind] = [0, 0, 0]
+        sums[0] += 1
+        sums[1] += cpu
+        sums[2] += wall
+        return cpu, wall
 
     def summary(self) -> dict:
         """{kind: {n, mean (CPU us), wall_mean (us), cpu_ms (total)}}."""
-        return {kind: {"n": n, "mean": round(self.cpu_ns[kind] / n / 1e3, 1),
-                       "wall_mean": round(self.wall_ns[kind] / n / 1e3, 1),
-                       "cpu_ms": round(self.cpu_ns[kind] / 1e6, 1)}
-                for kind, n in sorted(self.n.items())}
+        return {kind: {"n": n, "mean": round(cpu / n / 1e3, 1),
+                       "wall_mean": round(wall / n / 1e3, 1), "cpu_ms": round(cpu / 1e6, 1)}
+                for kind, (n, cpu, wall) in sorted(self.sums.items())}
 
 
 class EvolutionManager(Node):
@@ -170,11 +177,8 @@ class EvolutionManager(Node):
         if finished or queue:
             self._queue_newborns()
         if finished:
-            before = self.costs.cpu_ns["generation"], self.costs.wall_ns["generation"]
-            self.costs.add("generation", started)
-            self._generation_ns = (
-                self._generation_ns[0] + self.costs.cpu_ns["generation"] - before[0],
-                self._generation_ns[1] + self.costs.wall_ns["generation"] - before[1])
+            cpu, wall = self.costs.add("generation", started)
+            self._generation_ns = (self._generation_ns[0] + cpu, self._generation_ns[1] + wall)
 
     def _finish_generation(self) -> None:
         report = self.run.finish_generation()
