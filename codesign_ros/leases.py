@@ -202,13 +202,20 @@ class LeaseBook:
         lease.deadline = self.clock() + self.timeout  # later than it was: _due still holds
         return True
 
-    def release(self, job_id: str, token: str) -> bool:
-        """Give a lease back (shutdown): the job returns to the front of the queue."""
+    def release(self, job_id: str, token: str, front: bool = True) -> bool:
+        """Give a lease back (shutdown): the job returns to the front of the queue.
+
+        ``front`` False: to its back (a job that could not be prepared must not be the next
+        one again and again).
+        """
         lease = self.leases.get(job_id)
         if not self._holds(lease, token):
             return False
         self._drop(job_id)
-        self.queue.insert(0, job_id)
+        if front:
+            self.queue.insert(0, job_id)
+        else:
+            self.queue.append(job_id)
         self._queued.add(job_id)
         return True
 

@@ -279,3 +279,12 @@ def test_the_book_does_what_the_plain_scans_did():
                 old.add(op[1])
             assert _state(new) == _state(old), op
     check()
+
+
+def test_a_job_given_back_unprepared_goes_to_the_back_of_the_queue():
+    book = LeaseBook(10.0, Clock())
+    for job in "abc":
+        book.add(job)
+    lease = book.lease()
+    assert book.release(lease.job_id, lease.token, front=False)
+    assert book.queue == ["b", "c", "a"] and book.lease().job_id == "b"

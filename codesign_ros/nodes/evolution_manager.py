@@ -267,7 +267,8 @@ class EvolutionManager(Node):
             text = encode_json("job", job.to_json(self.book.timeout, self.key.run_id,
                                                   lease.token))
         except Exception as exc:  # noqa: BLE001 - e.g. a parent's weight file gone bad
-            self.book.release(lease.job_id, lease.token)
+            # to the queue's back: the other jobs go on while this one cannot be made
+            self.book.release(lease.job_id, lease.token, front=False)
             self.get_logger().error(f"cannot prepare job {lease.job_id}: {exc!r}")
             response.success, response.message = False, f"job {lease.job_id} not ready: {exc}"
             return response
