@@ -96,7 +96,11 @@ def _generator(index: int, workers: int, args: dict, env: dict, stop, out_queue)
             meta = check_blob(blob)
         except WireError:
             return
-        blobs[meta["sha256"]] = blob
+        # by the job they were made for (their header's job_id), not only by their tensors'
+        # sha256 as the worker keeps them: siblings can inherit the same tensors for other
+        # bodies, and the worker then finds the other body's header ("initial weights are for
+        # another body") and gives the job back
+        blobs[(meta["sha256"], meta.get("job_id"))] = blob
         while len(blobs) > 4096:
             blobs.pop(next(iter(blobs)))
 
@@ -176,7 +180,7 @@ def _generator(index: int, workers: int, args: dict, env: dict, stop, out_queue)
                     job = sim.job
                     blob = None
                     if job["init_sha256"] is not None:
-                        blob = blobs.get(job["init_sha256"])
+                        blob = blobs.get((job["init_sha256"], job["job_id"]))
                         if blob is None:
                             if now - sim.claimed_at > 30.0:  # the worker's weights_timeout_s
                                 beat(sim, "released")
@@ -367,6 +371,7 @@ def run(workers: int, population: int, args, tmp: Path, domain: int) -> dict:
         gens = dict(queue.get(timeout=60) for _ in procs)
         for p in procs:
             p.join(timeout=30)
+        time.sleep(args.drain_s)  # the manager takes what the generators sent last
     finally:
         stop["quit"].set()
         for p in procs:
@@ -444,6 +449,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--train-s", type=float, default=10.0, help="a simulated job's training")
     ap.add_argument("--idle-s", type=float, default=5.0,
                     help="seconds the manager's idle CPU is measured, before any worker")
+    ap.add_argument("--drain-s", type=float, default=2.0,
+                    help="seconds between the generators' end and the manager's")
     ap.add_argument("--poll-s", type=float, default=0.5, help="an idle worker's get_job period")
     ap.add_argument("--lease-s", type=float, default=10.0, help="the manager's lease timeout")
     ap.add_argument("--procs", type=int, default=4, help="load-generator processes")
