@@ -7,6 +7,11 @@ Workers call codesign/get_job (std_srvs/Trigger; the answer's message is a job J
 inherited weights from codesign/job_weights, send heartbeats on codesign/progress and the
 trained weights on codesign/results. Restarted on the same output_dir, the manager resumes.
 
+The manager counts the CPU time (``time.thread_time_ns``) and wall time of its callbacks by kind
+(get_job, heartbeat, result, a generation's bookkeeping, the 1 s timer): the status message's
+``costs_us`` (and status.json at close) say how many of each it handled and what one cost on
+average; bench/bench_manager_load.py turns them into the number of workers one core serves.
+
 Every job carries the run's id and a fresh lease token (leases.py); heartbeats and results must
 carry both, and the manager drops, with the reason in its log, any that belong to another run
 or to a node that never held the lease: two runs on one domain do not mix. Names are relative,
@@ -17,13 +22,14 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
+from time import perf_counter_ns, thread_time_ns
 
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
 from ..config import ConfigError, load_config
-from ..evolution import CoDesign, Job, JobResult
+from ..evolution import CoDesign, Job, JobResult, Robot
 from ..fsutil import atomic_write_json
 from ..leases import LeaseBook
 from ..policies import METHODS
@@ -34,13 +40,13 @@ from .common import (
     BEST_ROBOT,
     GENERATIONS,
     GET_JOB,
+    INBOX,
     JOB_WEIGHTS,
     LATCHED,
     LATEST,
     NEWBORNS,
     POPULATION,
     PROGRESS,
-    RELIABLE,
     RESULTS,
     STATUS,
     declare,
@@ -64,6 +70,42 @@ PARAMETERS = {
 }
 
 
+class CallbackCosts:
+    """CPU time (this thread's) and wall time of the manager's callbacks, summed by kind.
+
+    About 1 us a callback (two clock reads of each kind), so it is always on.
+    """
+
+    def __init__(self):
+        self.sums: dict[str, list[int]] = {}  # kind -> [n, cpu ns, wall ns]
+
+    @staticmethod
+    def start() -> tuple[int, int]:
+        return thread_time_ns(), perf_counter_ns()
+
+    def add(self, kind: str, started: tuple[int, int],
+            less: tuple[int, int] = (0, 0)) -> tuple[int, int]:
+        """Count one ``kind`` callback begun at ``started``, less ``less`` (cpu, wall ns) of it.
+
+        Returns its (cpu, wall) ns.
+        """
+        cpu = thread_time_ns() - started[0] - less[0]
+        wall = perf_counter_ns() - started[1] - less[1]
+        sums = self.sums.get(kind)
+        if sums is None:
+            sums = self.sums[kind] = [0, 0, 0]
+        sums[0] += 1
+        sums[1] += cpu
+        sums[2] += wall
+        return cpu, wall
+
+    def summary(self) -> dict:
+        """{kind: {n, mean (CPU us), wall_mean (us), cpu_ms (total)}}."""
+        return {kind: {"n": n, "mean": round(cpu / n / 1e3, 1),
+                       "wall_mean": round(wall / n / 1e3, 1), "cpu_ms": round(cpu / 1e6, 1)}
+                for kind, (n, cpu, wall) in sorted(self.sums.items())}
+
+
 class EvolutionManager(Node):
     def __init__(self):
         super().__init__("evolution_manager")
@@ -72,6 +114,8 @@ class EvolutionManager(Node):
         self.broken = False   # a write to the run folder failed: stop, and write nothing more
         self.dropped: Counter[str] = Counter()   # messages not taken, by reason (in the status)
         self.lease_events: Counter[str] = Counter()  # leases expired / given back (in the status)
+        self.costs = CallbackCosts()
+        self._generation_ns = (0, 0)   # (cpu, wall) of the generations finished in a callback
         self.max_blob = int(p["max_blob_bytes"])
         self.exit_when_done = bool(p["exit_when_done"])
         cfg = load_config(p["config"] or None, task=p["task"], method=p["method"],
@@ -94,6 +138,8 @@ class EvolutionManager(Node):
         self.key = self.run.key
         self.book = LeaseBook(float(p["lease_timeout_s"]), key=self.key)
         self.jobs: dict[str, Job] = {}   # job_id -> the job, made once
+        self.newborns: dict[str, Robot] = {}  # job_id -> the robot, of the current generation
+        self.population_changed = False  # a robot trained since the population was published
         self.last_lease = time.monotonic()
         self.pub_weights = self.create_publisher(UInt8MultiArray, JOB_WEIGHTS, LATCHED)
         self.pub_gen = self.create_publisher(String, GENERATIONS, LATCHED)
@@ -103,9 +149,9 @@ class EvolutionManager(Node):
         self.pub_population = self.create_publisher(String, POPULATION, LATEST)
         self.pub_newborns = self.create_publisher(String, NEWBORNS, LATCHED)
         self.announced: set[int] = set()  # newborns published
-        self.create_service(Trigger, GET_JOB, self.on_get_job)
-        self.create_subscription(UInt8MultiArray, RESULTS, self.on_result, RELIABLE)
-        self.create_subscription(String, PROGRESS, self.on_progress, RELIABLE)
+        self.create_service(Trigger, GET_JOB, self.on_get_job, qos_profile=INBOX)
+        self.create_subscription(UInt8MultiArray, RESULTS, self.on_result, INBOX)
+        self.create_subscription(String, PROGRESS, self.on_progress, INBOX)
         self.create_timer(1.0, self.on_timer)
         for report in self.run.reports:
             self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
@@ -115,18 +161,38 @@ class EvolutionManager(Node):
                                "workers")
 
     # ---- the run -----------------------------------------------------------------------------
-    def _advance(self) -> None:
-        """Finish generations whose robots are all trained; queue the newborns."""
+    def _advance(self, queue: bool = True) -> None:
+        """Finish generations whose robots are all trained; queue the newborns.
+
+        ``queue`` False: only if a generation finished (a result came in; else the queue and
+        the population have not changed, and the timer publishes the population's fitness).
+        What finishing them costs (CPU and wall) is counted as ``generation``, and kept in
+        ``_generation_ns`` so that the result that completed them is counted without it.
+        """
+        started = self.costs.start()
+        finished = False
         while not self.run.finished and self.run.generation_complete():
-            report = self.run.finish_generation()
-            self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
-            self.viz.log_generation(report, self.run.config.task, self.run.config.method)
-            self._publish_best(report)
-            self.get_logger().info(
-                f"generation {report['generation']}: best {report['best_fitness']:.3f} mean "
-                f"{report['mean_fitness']:.3f} ({report['robots_trained']}/"
-                f"{self.run.config.budget} robots)")
-        for robot in self.run.newborns():
+            self._finish_generation()
+            finished = True
+        if finished or queue:
+            self._queue_newborns()
+        if finished:
+            cpu, wall = self.costs.add("generation", started)
+            self._generation_ns = (self._generation_ns[0] + cpu, self._generation_ns[1] + wall)
+
+    def _finish_generation(self) -> None:
+        report = self.run.finish_generation()
+        self.pub_gen.publish(String(data=json.dumps(report, sort_keys=True)))
+        self.viz.log_generation(report, self.run.config.task, self.run.config.method)
+        self._publish_best(report)
+        self.get_logger().info(
+            f"generation {report['generation']}: best {report['best_fitness']:.3f} mean "
+            f"{report['mean_fitness']:.3f} ({report['robots_trained']}/"
+            f"{self.run.config.budget} robots)")
+
+    def _queue_newborns(self) -> None:
+        self.newborns = {robot.job_id: robot for robot in self.run.newborns()}
+        for robot in self.newborns.values():
             self.book.add(robot.job_id)
             if robot.id not in self.announced:
                 self.announced.add(robot.id)
@@ -148,11 +214,11 @@ class EvolutionManager(Node):
 
     def _job(self, job_id: str) -> Job:
         if job_id not in self.jobs:
-            robot = next(r for r in self.run.newborns() if r.job_id == job_id)
-            self.jobs[job_id] = self.run.make_job(robot)
+            self.jobs[job_id] = self.run.make_job(self.newborns[job_id])
         return self.jobs[job_id]
 
     def _publish_population(self) -> None:
+        self.population_changed = False
         run = self.run
         robots = [run.robots[i] for i in run.population]
         self.pub_population.publish(String(data=encode_json("population", {
@@ -182,6 +248,13 @@ class EvolutionManager(Node):
 
     # ---- callbacks ---------------------------------------------------------------------------
     def on_get_job(self, request, response):
+        started = self.costs.start()
+        try:
+            return self._on_get_job(response)
+        finally:
+            self.costs.add("get_job" if response.success else "get_job_refused", started)
+
+    def _on_get_job(self, response):
         self._expire()
         lease = self.book.lease()
         if lease is None:
@@ -194,7 +267,8 @@ class EvolutionManager(Node):
             text = encode_json("job", job.to_json(self.book.timeout, self.key.run_id,
                                                   lease.token))
         except Exception as exc:  # noqa: BLE001 - e.g. a parent's weight file gone bad
-            self.book.release(lease.job_id, lease.token)
+            # to the queue's back: the other jobs go on while this one cannot be made
+            self.book.release(lease.job_id, lease.token, front=False)
             self.get_logger().error(f"cannot prepare job {lease.job_id}: {exc!r}")
             response.success, response.message = False, f"job {lease.job_id} not ready: {exc}"
             return response
@@ -208,6 +282,13 @@ class EvolutionManager(Node):
         return response
 
     def on_progress(self, msg: String) -> None:
+        started = self.costs.start()
+        try:
+            self._on_progress(msg)
+        finally:
+            self.costs.add("heartbeat", started)
+
+    def _on_progress(self, msg: String) -> None:
         try:
             beat = decode_json("heartbeat", msg.data)
         except WireError as exc:
@@ -234,6 +315,13 @@ class EvolutionManager(Node):
             self.dropped["heartbeat without the lease"] += 1
 
     def on_result(self, msg: UInt8MultiArray) -> None:
+        started, self._generation_ns = self.costs.start(), (0, 0)
+        try:
+            self._on_result(msg)
+        finally:  # the generations it finished are counted apart
+            self.costs.add("result", started, self._generation_ns)
+
+    def _on_result(self, msg: UInt8MultiArray) -> None:
         try:
             result = JobResult.from_blob(bytes(msg.data), self.max_blob)
         except WireError as exc:
@@ -271,8 +359,10 @@ class EvolutionManager(Node):
                                f"{result.fitness:.3f} ({self.run.robots_trained}/"
                                f"{self.run.config.budget})")
         self.jobs.pop(result.job_id, None)
+        self.newborns.pop(result.job_id, None)
+        self.population_changed = True
         try:
-            self._advance()
+            self._advance(queue=False)
         except OSError as exc:
             self._stop_on_write_error(exc)
 
@@ -295,8 +385,14 @@ class EvolutionManager(Node):
                                       "the queue")
 
     def on_timer(self) -> None:
-        self._expire()
-        self._publish_status()
+        started = self.costs.start()
+        try:
+            self._expire()
+            if self.population_changed:  # at most once a second: it is the whole population
+                self._publish_population()
+            self._publish_status()
+        finally:
+            self.costs.add("timer", started)
 
     def _publish_status(self) -> None:
         status = self._status()
@@ -324,6 +420,9 @@ class EvolutionManager(Node):
                        "released": self.lease_events["released"]},
             "resumed": self.run.resumed,
             "idle_s": round(idle, 1) if waiting else 0.0,
+            # what its callbacks cost (CPU and wall us each, by kind) and the process's CPU
+            # time, for bench/bench_manager_load.py
+            "costs_us": self.costs.summary(), "cpu_s": round(time.process_time(), 3),
         }
 
     def close(self) -> None:
