@@ -141,7 +141,7 @@ def train_one(spec: dict) -> dict:
 
 
 def load_runs(out: Path, bodies=None, seeds=None, diagnosed=False) -> list[dict]:
-    """The stored runs under ``out``, of these bodies and seeds only where given."""
+    """Return the stored runs under ``out``, of these bodies and seeds only where given."""
     runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/*.json"))]
     return [r for r in runs if (bodies is None or r["body"] in bodies)
             and (seeds is None or r["seed"] in seeds)
