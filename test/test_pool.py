@@ -6,9 +6,12 @@ they were (their stats_file).
 """
 import json
 import signal
+import subprocess
+import sys
 
 from codesign_ros.config import load_config
 from codesign_ros.evolution import run_codesign
+from codesign_ros.nodes.trainer_worker import pool_stats
 
 SMOKE = "config/smoke.yaml"
 
@@ -25,16 +28,6 @@ def _stop(system, names):
         assert " jobs from " in log and "; busy " in log, log  # the shutdown line
         stats[name] = json.loads((system.tmp / f"{name}-stats.json").read_text())
     return stats
-
-
-def pool_busy_fraction(stats: dict) -> tuple[float, float]:
-    """The pool's busy fraction: over the workers' lives, and from its first claim to its last
-    result (the window in which it had runs to serve)."""
-    busy = sum(s["busy_s"] for s in stats.values())
-    alive = sum(s["alive_s"] for s in stats.values())
-    jobs = [j for s in stats.values() for j in s["jobs"]]
-    window = max(j["end"] for j in jobs) - min(j["start"] for j in jobs)
-    return busy / alive, busy / (len(stats) * window)
 
 
 def test_one_pool_serves_two_runs_each_exactly_as_alone(system, smoke_reference, tmp_path):
@@ -80,11 +73,12 @@ def test_one_pool_serves_two_runs_each_exactly_as_alone(system, smoke_reference,
     first = {ns: min(j["start"] for j in jobs if j["run"] == ns) for ns in out}
     last = {ns: max(j["end"] for j in jobs if j["run"] == ns) for ns in out}
     assert first["/p1"] < last["/p2"] and first["/p2"] < last["/p1"], (first, last)
-    alive, window = pool_busy_fraction(stats)
-    shares = {n: s["jobs_by_run"] for n, s in stats.items()}
-    print(f"\npool of 2 workers, 2 runs: busy {alive:.1%} of their lives, {window:.1%} from the "
-          f"first claim to the last result; jobs {shares}")
-    assert 0 < alive <= 1 and 0 < window <= 1
+    pool = pool_stats(list(stats.values()))
+    print(f"\npool of 2 workers, 2 runs: busy {pool['busy_fraction']:.1%} of their lives, "
+          f"{pool['window_busy_fraction']:.1%} from the first claim to the last result; jobs "
+          f"{pool['jobs_by_worker']}")
+    assert 0 < pool["busy_fraction"] <= 1 and 0 < pool["window_busy_fraction"] <= 1
+    assert pool["jobs_by_run"] == served and pool["jobs_served"] == 2 * budget
 
 
 def test_a_worker_with_runs_auto_serves_every_run_it_finds(system, tmp_path):
@@ -126,3 +120,30 @@ def test_a_bad_runs_value_stops_the_worker_with_one_line(system):
         assert lines == [f"trainer_worker: parameter runs: {why}; give runs:=/exp1,/exp2, "
                          "runs:=auto or nothing"], log
         assert "Traceback" not in log
+
+
+def test_the_pool_experiment_runs_a_grid_at_once_and_reports_the_busy_fraction(
+        system, smoke_reference, tmp_path):
+    ref1 = tmp_path / "reference-seed1"
+    run_codesign(load_config(SMOKE, seed=1), ref1)
+    out = tmp_path / "pool"
+    done = subprocess.run(
+        [sys.executable, "experiments/pool.py", "--config", SMOKE, "--tasks", "Thrower-v0",
+         "--methods", "gat-local", "--seeds", "0,1", "--workers", "2", "--rerun", "off",
+         "--domain", system.env["ROS_DOMAIN_ID"], "--out", str(out)],
+        env=system.env, capture_output=True, text=True, timeout=400)
+    assert done.returncode == 0, done.stdout + done.stderr
+    summary = json.loads((out / "pool-summary.json").read_text())
+    assert summary["complete"]
+    budget = load_config(SMOKE).budget
+    for run, ref in zip(summary["runs"], (smoke_reference, ref1)):
+        assert run["namespace"] == f"/thrower_v0_gat_local_s{run['seed']}"
+        assert run["returncode"] == 0 and run["robots_trained"] == budget
+        assert run["jobs_from_pool"] == budget  # each robot trained once
+        assert (tmp_path / run["output_dir"] / "generations.jsonl").read_text() == \
+            (ref / "generations.jsonl").read_text()
+        assert f"results in {run['output_dir']}" in done.stdout
+    pool = summary["pool"]
+    assert pool["workers"] == 2 and 0 < pool["busy_fraction"] <= 1
+    assert "busy " in done.stdout.splitlines()[-1], done.stdout
+    print(f"\n{done.stdout.splitlines()[-1]}")

@@ -402,6 +402,28 @@ class TrainerWorker(Node):
                 self.get_logger().error(f"cannot write {self.stats_file}: {exc}")
 
 
+def pool_stats(stats: list[dict]) -> dict:
+    """Sum the stats files of a pool's workers: its busy fraction, and the jobs of each run.
+
+    ``busy_fraction``: the workers' busy seconds over their alive seconds. ``window_busy_fraction``:
+    over the window from the pool's first claim to its last result, in which it had runs to serve
+    (its start-up and the wait for the last stop left out).
+    """
+    jobs = [j for s in stats for j in s["jobs"]]
+    busy = sum(s["busy_s"] for s in stats)
+    alive = sum(s["alive_s"] for s in stats)
+    window = (max(j["end"] for j in jobs) - min(j["start"] for j in jobs)) if jobs else 0.0
+    by_run = Counter()
+    for s in stats:
+        by_run.update(s["jobs_by_run"])
+    return {"workers": len(stats), "jobs_served": sum(s["jobs_served"] for s in stats),
+            "jobs_by_run": dict(sorted(by_run.items())),
+            "jobs_by_worker": {s["worker"]: s["jobs_by_run"] for s in stats},
+            "busy_s": round(busy, 3), "alive_s": round(alive, 3), "window_s": round(window, 3),
+            "busy_fraction": round(busy / alive, 4) if alive > 0 else 0.0,
+            "window_busy_fraction": round(busy / (len(stats) * window), 4) if window > 0 else 0.0}
+
+
 def main(args=None):
     node_main(TrainerWorker, "trainer_worker", (), args)
 
