@@ -81,14 +81,22 @@ def test_one_pool_serves_two_runs_each_exactly_as_alone(system, smoke_reference,
     assert pool["jobs_by_run"] == served and pool["jobs_served"] == 2 * budget
 
 
-def test_a_worker_with_runs_auto_serves_every_run_it_finds(system, tmp_path):
-    # the worker first, then two managers: in /q1 and in the default namespace ("/")
+def test_a_worker_with_runs_auto_serves_every_run_it_finds(system, ros_here, tmp_path):
+    # the worker first, then two managers: in /q1 and in the default namespace ("/"); bad
+    # status messages in /q1 wait for the worker there (latched)
+    from std_msgs.msg import String
+
+    from codesign_ros.nodes.common import LATCHED, STATUS
     ref = tmp_path / "reference"
     small = {"robots": 3, "population_size": 3}
     run_codesign(load_config(SMOKE, **small), ref)
     system.start("worker", "trainer_worker", "worker_name:=finder", "runs:=auto",
                  f"stats_file:={tmp_path / 'worker-stats.json'}")
     system.wait_log("worker", "serving every run on the domain")
+    bad = ros_here.create_publisher(String, f"/q1/{STATUS}", LATCHED)
+    for text in ("not json", "[]", '{"run_id": 3, "queued": [], "finished": false}',
+                 '{"queued": [1]}'):
+        bad.publish(String(data=text))
     out = {"/q1": tmp_path / "q1", "/": tmp_path / "root"}
     for i, ns in enumerate(out):
         system.start(f"manager{i}", "evolution_manager", f"config:={SMOKE}", "robots:=3",
@@ -99,6 +107,7 @@ def test_a_worker_with_runs_auto_serves_every_run_it_finds(system, tmp_path):
     stats = _stop(system, ["worker"])["worker"]
     log = system.log("worker")
     assert "found a run in /q1: serving it" in log and "found a run in /: serving it" in log
+    assert "dropped a status message of /q1" in log  # and it went on
     assert stats["jobs_by_run"] == {"/": 3, "/q1": 3}, stats
     assert len(stats["run_ids"]) == 2
     for ns, folder in out.items():
