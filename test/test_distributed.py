@@ -357,3 +357,32 @@ def test_an_unwritable_run_folder_is_one_line_at_start(system, tmp_path):
     assert manager.wait(timeout=60) == 2
     log = system.log("manager")
     assert "Traceback" not in log and "Not a directory" in log, log
+
+
+def test_a_worker_keeps_apart_siblings_that_inherit_the_same_tensors(ros_here):
+    # two children of one parent whose bodies differ only in passive voxels inherit the same
+    # tensors; their blobs differ in the header (the job, the body) alone, and each job must
+    # start from its own
+    from std_msgs.msg import UInt8MultiArray
+
+    from codesign_ros import weights
+    from codesign_ros.morphology import random_body
+    from codesign_ros.nodes.trainer_worker import TrainerWorker
+    from codesign_ros.policies import PolicyConfig, make_actor_critic
+
+    model = make_actor_critic("gat-local", random_body((5, 5), np.random.default_rng(0)),
+                              "Walker-v0", PolicyConfig(), seed=0)
+    blobs = {job: weights.to_bytes(model, {"job_id": job, "robot_id": str(k), "parent": "0"})
+             for k, job in enumerate(("g1-a", "g1-b"))}
+    (digest,) = {weights.data_sha256(b) for b in blobs.values()}
+    assert blobs["g1-a"] != blobs["g1-b"]
+    worker = TrainerWorker()
+    try:
+        for blob in blobs.values():
+            msg = UInt8MultiArray()
+            msg.data = blob
+            worker.on_weights(msg)
+        for job, blob in blobs.items():
+            assert worker.inherited({"init_sha256": digest, "job_id": job}) == blob
+    finally:
+        worker.destroy_node()

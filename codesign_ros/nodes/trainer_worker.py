@@ -152,7 +152,7 @@ class TrainerWorker(Node):
         self.stats_file = str(p["stats_file"])
         wanted = parse_runs(str(p["runs"]))
         self.pool = wanted != []  # serving named or discovered runs, not just its own namespace
-        self.blobs: dict[str, bytes] = {}
+        self.blobs: dict[tuple[str, str | None], bytes] = {}  # (sha256, job id) -> blob
         self.runs: list[_Run] = [] if self.pool else [_Run(self, None)]
         self.request = None                    # pending get_job future
         self.request_run: _Run | None = None   # the run it was sent to
@@ -211,10 +211,17 @@ class TrainerWorker(Node):
         except WireError as exc:
             self.get_logger().error(f"dropped job weights: {exc}")
             return
-        if "sha256" in meta:  # by content: job ids repeat from run to run
-            self.blobs[meta["sha256"]] = blob
+        if "sha256" in meta:
+            # by content and job: job ids repeat from run to run, and two siblings can inherit
+            # the same tensors for bodies that differ only in passive voxels (the header, which
+            # names the body, differs)
+            self.blobs[(meta["sha256"], meta.get("job_id"))] = blob
             while len(self.blobs) > 64 * max(1, len(self.runs)):
                 self.blobs.pop(next(iter(self.blobs)))
+
+    def inherited(self, job: dict) -> bytes | None:
+        """Return the job's inherited weights if they have arrived (its sha256, its job id)."""
+        return self.blobs.get((job["init_sha256"], job["job_id"]))
 
     # ---- asking for jobs ---------------------------------------------------------------------
     def on_poll(self) -> None:
@@ -283,7 +290,7 @@ class TrainerWorker(Node):
         job, run = self.job, self.job_run
         blob = None
         if job["init_sha256"] is not None:
-            blob = self.blobs.get(job["init_sha256"])
+            blob = self.inherited(job)
             if blob is None:
                 if time.monotonic() - self.job_since > self.weights_timeout:
                     self.get_logger().error(f"no weights for job {job['job_id']}; giving it back")
