@@ -144,10 +144,17 @@ def export_run(run: Path, results: Path, commit: bool) -> None:
     dest = Path(export(run, results)["folder"])
     print(f"[codesign] exported {run} to {dest}", flush=True)
     if commit:
-        subprocess.run(["git", "-C", str(ROOT), "add", "--", str(dest.resolve())], check=True)
-        subprocess.run(["git", "-C", str(ROOT), "commit", "-q", "-m",
-                        f"results: co-design run {dest.parent.name}/{dest.name}", "--",
-                        str(dest.resolve())], check=True)
+        where = str(dest.resolve())
+        for attempt in range(5):  # another git command may hold the index for a moment
+            added = subprocess.run(["git", "-C", str(ROOT), "add", "--", where])
+            done = added.returncode == 0 and subprocess.run(
+                ["git", "-C", str(ROOT), "commit", "-q", "-m",
+                 f"results: co-design run {dest.parent.name}/{dest.name}", "--", where]
+            ).returncode == 0
+            if done:
+                return
+            time.sleep(5 * (attempt + 1))
+        print(f"[codesign] could not commit {dest}: commit it by hand", flush=True)
 
 
 if __name__ == "__main__":
