@@ -37,6 +37,7 @@ from codesign_ros.fsutil import atomic_write_json
 from codesign_ros.policies import METHODS
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT / "bench"), str(ROOT / "experiments")]  # learning_compare, summarize
 
 
 def _wait_while_held(hold: Path) -> None:
@@ -59,7 +60,6 @@ def resolve(method: str, config: Path, dest: Path) -> tuple[str, Path]:
     """Return (package method, config file) of an experiment method (a variant: written)."""
     if method in METHODS:
         return method, config
-    sys.path.insert(0, str(ROOT / "bench"))
     from learning_compare import VARIANTS, variant
     if method not in VARIANTS:
         raise SystemExit(f"unknown method {method!r}: one of {', '.join(METHODS)} or a "
@@ -139,8 +139,7 @@ def main(argv=None) -> int:
 
 def export_run(run: Path, results: Path, commit: bool) -> None:
     """Export a finished run's small files under ``results`` (and commit them)."""
-    sys.path.insert(0, str(ROOT / "experiments"))
-    from summarize_codesign import export
+    from summarize_codesign import export  # torch: only once a run is to be exported
     dest = Path(export(run, results)["folder"])
     print(f"[codesign] exported {run} to {dest}", flush=True)
     if commit:
