@@ -180,7 +180,9 @@ def _ms(values, fmt: str = ".3f") -> str:
     v = np.asarray(values, dtype=float)
     if not len(v):
         return "—"
-    return f"{v.mean():{fmt}} ± {(v.std(ddof=1) if len(v) > 1 else 0.0):{fmt}}"
+    if len(v) == 1:   # no spread to show from one value
+        return f"{v[0]:{fmt}} (n=1)"
+    return f"{v.mean():{fmt}} ± {v.std(ddof=1):{fmt}}"
 
 
 def _groups(runs: list[dict]):
@@ -209,7 +211,7 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
         fin.append({"task": task, "method": method, "seeds": sorted(r["seed"] for r in group),
                     "final_best_mean": float(np.mean(finals)),
                     "final_best_std": float(np.std(finals, ddof=1)) if len(finals) > 1
-                    else 0.0, "final_best": finals, "minus_mlp": minus_mlp,
+                    else None, "final_best": finals, "minus_mlp": minus_mlp,
                     "paper": paper, "budget": budget,
                     "best_by_env_steps": [[int(np.mean(col)) for col in
                                            zip(*[r["env_steps_per_generation"] for r in group])],
@@ -253,7 +255,7 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
         diff = "—" if d is None else (f"{d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
                                       if d["n"] > 1 else f"{d['mean']:+.3f} (1 seed)")
         md.append(f"| {f['task']} | {f['method']} | {len(f['seeds'])} | "
-                  f"{f['final_best_mean']:.3f} ± {f['final_best_std']:.3f} | {diff} | {paper} | "
+                  f"{_ms(f['final_best'])} | {diff} | {paper} | "
                   f"{f['budget']} |")
     md += ["", "### Jump-start in the co-design runs (mean ± sample std over robots)", "",
            "Children: initial = the return of the policy a child starts from (inherited, or "
