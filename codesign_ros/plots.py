@@ -9,16 +9,22 @@ Curves: for the runs of one (task, method), with b_r[g] the best fitness of run 
 
     n[g]    = number of runs that reached generation g
     mean[g] = (1 / n[g]) * sum_r b_r[g]
-    std[g]  = sqrt((1 / n[g]) * sum_r (b_r[g] - mean[g])^2)      (numpy's np.std, ddof 0)
+    std[g]  = sqrt((1 / (n[g] - 1)) * sum_r (b_r[g] - mean[g])^2)   (the sample std, ddof 1;
+              0 where one run reached g: over 2-3 seeds the population std understates)
 
 drawn as a line with a +-1 std band; one panel per task, one curve per method. Where fewer runs
 than the method's total reached a generation, the line is dashed and its band lighter.
+
+A run's method is its config's, named with the policy keys it sets away from PolicyConfig's
+defaults (``method_name``), so that a variant beside the paper's method is its own curve and
+gallery row.
 
 Figures are drawn on matplotlib's Agg canvas (no display needed); each is written as FIG.png
 and FIG.svg.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +36,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
 from .morphology import EMPTY, H_ACT, RIGID, SOFT, V_ACT, body_from_hash
+from .policies import PolicyConfig
 
 # The paper's order and names; an unknown method is drawn after these under its own name.
 METHOD_LABELS = {"gat-local": "GAT-Local", "gat-global": "GAT-Global",
@@ -43,6 +50,40 @@ MATERIAL_COLORS = {RIGID: (0.15, 0.15, 0.15), SOFT: (0.75, 0.75, 0.75),
 MATERIAL_LABELS = {RIGID: "rigid", SOFT: "soft", H_ACT: "horizontal actuator",
                    V_ACT: "vertical actuator"}
 _OTHER_COLORS = ("#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf")
+
+
+_SAME_FUNCTION = {"fast_gat"}   # policy keys that change how, not what, a policy computes
+
+
+def method_name(config: dict) -> str:
+    """Name a run config's method, with the policy keys it sets away from the defaults.
+
+    ``{"method": "gat-local", "policy": {"node_norm": "node", "pooling": "moments", ...}}``
+    gives ``"gat-local (node_norm=node, pooling=moments)"``; the paper's settings give the
+    method alone.
+    """
+    default = dataclasses.asdict(PolicyConfig())
+    policy = config.get("policy") or {}
+    changed = [f"{key}={_plain(value)}" for key, value in sorted(policy.items())
+               if key in default and key not in _SAME_FUNCTION
+               and _plain(value) != _plain(default[key])]
+    method = str(config["method"])
+    return f"{method} ({', '.join(changed)})" if changed else method
+
+
+def _plain(value) -> str:
+    return ",".join(map(str, value)) if isinstance(value, (list, tuple)) else str(value)
+
+
+def _label(method: str, wrap: bool = False) -> str:
+    """Return the figures' name of a method_name: the paper's name, options after it."""
+    base, _, options = method.partition(" (")
+    name = METHOD_LABELS.get(base, base)
+    if not options:
+        return name
+    if wrap:   # one option a line: a gallery row's label is narrow
+        return "\n".join([name, *options[:-1].split(", ")])
+    return f"{name} ({options}"
 
 
 class RunFolderError(ValueError):
@@ -93,7 +134,7 @@ def load_run(run_dir) -> Run:
         raise RunFolderError(f"{path} is not a run folder (no config.json)")
     try:
         config = json.loads(config_file.read_text())
-        task, method, seed = str(config["task"]), str(config["method"]), int(config["seed"])
+        task, method, seed = str(config["task"]), method_name(config), int(config["seed"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise RunFolderError(f"{path}: cannot read config.json: {exc}") from exc
     if not gen_file.is_file():
@@ -141,7 +182,7 @@ def _order(name: str, known) -> tuple:
 
 
 def _group_key(task: str, method: str) -> tuple:
-    return _order(task, PAPER_TASKS), _order(method, METHOD_LABELS)
+    return _order(task, PAPER_TASKS), _order(method.partition(" (")[0], METHOD_LABELS), method
 
 
 def _color(method: str, others: list[str]) -> str:
@@ -164,7 +205,8 @@ def aggregate(runs: list[Run]) -> dict[tuple[str, str], Curve]:
         mean, std, n = np.empty(length), np.empty(length), np.empty(length, dtype=int)
         for g in range(length):
             values = np.array([r.best_fitness[g] for r in members if len(r.reports) > g])
-            mean[g], std[g], n[g] = values.mean(), values.std(), len(values)
+            mean[g], n[g] = values.mean(), len(values)
+            std[g] = values.std(ddof=1) if len(values) > 1 else 0.0
         curves[task, method] = Curve(task, method, np.arange(length), mean, std, n,
                                      [r.path for r in members])
     return curves
@@ -202,7 +244,9 @@ def plot_curves(run_dirs, out) -> dict[tuple[str, str], Curve]:
     curves = aggregate(runs)
     tasks = list(dict.fromkeys(task for task, _ in curves))     # curves are in panel order
     others = sorted({m for _, m in curves if m not in METHOD_COLORS})
-    fig = _new_figure(4.2 * len(tasks), 3.4)
+    most = max(sum(t == task for t, _ in curves) for task in tasks)
+    below = most > 4   # a legend of many curves would hide them: it goes under the panel
+    fig = _new_figure(4.2 * len(tasks), 3.4 + (0.2 * (most + 1) if below else 0))
     axes = fig.subplots(1, len(tasks), squeeze=False)[0]
     for ax, task in zip(axes, tasks):
         ragged = False
@@ -212,7 +256,7 @@ def plot_curves(run_dirs, out) -> dict[tuple[str, str], Curve]:
             color, total = _color(method, others), int(c.n[0])
             full = c.n == total             # every run of the method reached these
             last_full = int(np.flatnonzero(full)[-1])
-            label = f"{METHOD_LABELS.get(method, method)} ({total} run{'s' * (total > 1)})"
+            label = f"{_label(method)} ({total} run{'s' * (total > 1)})"
             x, lo, hi = c.generation, c.mean - c.std, c.mean + c.std
             part = slice(0, last_full + 1)
             marker = "o" if len(x) <= 40 else None  # few generations: show each point
@@ -228,7 +272,11 @@ def plot_curves(run_dirs, out) -> dict[tuple[str, str], Curve]:
         if ragged:
             handles.append(Line2D([], [], color="0.4", lw=1.2, ls="--"))
             labels.append("generations fewer runs reached")
-        ax.legend(handles, labels, fontsize=8, loc="best")
+        if below:
+            ax.legend(handles, labels, fontsize=8, loc="upper center",
+                      bbox_to_anchor=(0.5, -0.16), frameon=False)
+        else:
+            ax.legend(handles, labels, fontsize=8, loc="best")
         ax.set_title(task)
         ax.set_xlabel("generation")
         ax.set_ylabel("best fitness (mean ± 1 std over runs)")
@@ -283,7 +331,7 @@ def plot_gallery(run_dirs, out) -> dict[Path, dict]:
             robot = best[run.path] = run.best_robot()
             draw_body(ax, body_from_hash(robot["body"]))
             ax.set_title(f"seed {run.seed}: {robot['fitness']:.3f}", fontsize=9)
-        name = METHOD_LABELS.get(method, method)
+        name = _label(method, wrap=True)
         axes[i][0].set_ylabel(f"{task}\n{name}" if several_tasks else name, fontsize=10)
     task_note = "" if several_tasks else f" on {next(iter(rows))[0]}"
     fig.suptitle(f"Best body of each run{task_note} (tile title: seed: fitness)", fontsize=10)

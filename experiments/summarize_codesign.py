@@ -153,7 +153,8 @@ def export(run: Path, out: Path) -> dict:
     # env steps of every robot trained up to the end of each generation
     steps = [int(sum(x["env_steps"] for x in rows if int(x["born"]) <= r["generation"]))
              for r in reports]
-    return {"task": config["task"], "method": name, "seed": config["seed"],
+    return {"task": config["task"], "method": driver.get("method", config["method"]),
+            "seed": config["seed"],
             "folder": str(dest), "generations": len(reports), "robots": len(rows),
             "budget": config.get("robots_by_task", {}).get(config["task"], config["robots"]),
             "population": config["population_size"],

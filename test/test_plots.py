@@ -7,7 +7,7 @@ import pytest
 from codesign_ros.cli import main
 from codesign_ros.config import load_config
 from codesign_ros.evolution import run_codesign
-from codesign_ros.plots import figure_paths, plot_curves, plot_gallery
+from codesign_ros.plots import figure_paths, method_name, plot_curves, plot_gallery
 
 SMOKE = "config/smoke.yaml"
 # (method, seed, robots): population 3, so 5 robots make 3 generations and 4 make 2; GAT-Local
@@ -59,7 +59,8 @@ def test_curves_are_mean_and_std_of_the_runs_best_fitness(run_dirs, tmp_path):
             present = np.array([b[g] for b in best if len(b) > g])
             assert curve.n[g] == len(present)
             assert curve.mean[g] == pytest.approx(present.mean(), abs=1e-12)
-            assert curve.std[g] == pytest.approx(present.std(), abs=1e-12)
+            sample_std = present.std(ddof=1) if len(present) > 1 else 0.0
+            assert curve.std[g] == pytest.approx(sample_std, abs=1e-12)
     # the longer GAT-Local run alone reached generation 2
     assert list(curves["Thrower-v0", "gat-local"].n) == [2, 2, 1]
     assert list(curves["Thrower-v0", "mlp"].n) == [2, 2]
@@ -88,3 +89,19 @@ def test_a_folder_that_is_not_a_run_is_refused_naming_it(run_dirs, tmp_path, cap
         err = capsys.readouterr().err
         assert str(bad) in err and why in err
     assert not figure_paths(tmp_path / "fig")[0].exists()
+
+
+def test_a_policy_variant_is_its_own_curve_beside_its_method(run_dirs, tmp_path, capsys):
+    variant = tmp_path / "gat-local-variant-seed0"
+    moments = {"node_norm": "node", "pooling": "moments"}
+    run_codesign(load_config(SMOKE, method="gat-local", seed=0, robots=4, policy=moments),
+                 variant)
+    name = "gat-local (node_norm=node, pooling=moments)"
+    assert method_name(json.loads((variant / "config.json").read_text())) == name
+    assert method_name(json.loads((run_dirs[0] / "config.json").read_text())) == "gat-local"
+    curves = plot_curves([*run_dirs, variant], tmp_path / "fig")
+    assert list(curves["Thrower-v0", name].n) == [1, 1]
+    assert list(curves["Thrower-v0", "gat-local"].n) == [2, 2, 1]   # the paper's, unmixed
+    assert main(["plot", *map(str, run_dirs), str(variant), "--out", str(tmp_path / "c"),
+                 "--gallery", str(tmp_path / "g")]) == 0
+    assert f"Thrower-v0 / {name}: 1 runs" in capsys.readouterr().out
