@@ -135,7 +135,7 @@ def load_run(run_dir) -> Run:
     try:
         config = json.loads(config_file.read_text())
         task, method, seed = str(config["task"]), method_name(config), int(config["seed"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:  # policy: a list
         raise RunFolderError(f"{path}: cannot read config.json: {exc}") from exc
     if not gen_file.is_file():
         raise RunFolderError(f"{path} has no generations yet (no generations.jsonl)")
