@@ -185,7 +185,8 @@ def _group_key(task: str, method: str) -> tuple:
     return _order(task, PAPER_TASKS), _order(method.partition(" (")[0], METHOD_LABELS), method
 
 
-def _color(method: str, others: list[str]) -> str:
+def method_color(method: str, others: list[str]) -> str:
+    """Return a method's colour in every figure; `others` lists the drawn non-paper methods."""
     if method in METHOD_COLORS:
         return METHOD_COLORS[method]
     return _OTHER_COLORS[others.index(method) % len(_OTHER_COLORS)]
@@ -253,7 +254,7 @@ def plot_curves(run_dirs, out) -> dict[tuple[str, str], Curve]:
         for (t, method), c in curves.items():
             if t != task:
                 continue
-            color, total = _color(method, others), int(c.n[0])
+            color, total = method_color(method, others), int(c.n[0])
             full = c.n == total             # every run of the method reached these
             last_full = int(np.flatnonzero(full)[-1])
             label = f"{_label(method)} ({total} run{'s' * (total > 1)})"

@@ -35,6 +35,7 @@ import torch
 from codesign_ros.config import config_from_dict
 from codesign_ros.evolution import Job, train_job
 from codesign_ros.fsutil import atomic_write_json
+from codesign_ros.plots import METHOD_COLORS, method_color
 from codesign_ros.policies import METHODS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
@@ -293,6 +294,7 @@ def plot_by_env_steps(runs: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     tasks = sorted({r["task"] for r in runs})
+    others = sorted({r["method"] for r in runs if r["method"] not in METHOD_COLORS})
     fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         for t, method, group in _groups(runs):
@@ -303,8 +305,10 @@ def plot_by_env_steps(runs: list[dict], path: Path) -> None:
             best = np.array([r["best_per_generation"][:n] for r in group])
             mean = best.mean(axis=0)
             sd = best.std(axis=0, ddof=1) if len(group) > 1 else np.zeros(n)
-            ax.plot(steps / 1e6, mean, marker="o", ms=3, label=f"{method} ({len(group)})")
-            ax.fill_between(steps / 1e6, mean - sd, mean + sd, alpha=0.15)
+            color = method_color(method, others)     # as in `codesign_ros plot`'s figures
+            ax.plot(steps / 1e6, mean, color=color, marker="o", ms=3,
+                    label=f"{method} ({len(group)})")
+            ax.fill_between(steps / 1e6, mean - sd, mean + sd, color=color, alpha=0.15)
         ax.set(title=task, xlabel="env steps of all robots trained (millions)",
                ylabel="best fitness")
         ax.grid(alpha=0.3)
