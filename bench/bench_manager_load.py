@@ -9,7 +9,8 @@ heartbeat (state training) every second, and after ``--train-s`` seconds publish
 the job's untrained weights (the inherited ones, or a fresh actor-critic from the job's seed),
 made into a result blob by the package's own JobResult, as train_job and the worker make it.
 
-After a warm-up the benchmark measures for ``--seconds``, from the manager's status messages at
+After a warm-up (``--warmup`` seconds, and until the manager has accepted a robot) the
+benchmark measures for ``--seconds``, from the manager's status messages at
 the window's two ends (the manager counts its callbacks' CPU time by kind, ``costs_us``) and
 /proc/<pid>: robots accepted per minute, leases expired, duplicate results ignored, the
 manager's CPU (% of one core) and peak RSS (VmHWM), the generators' own lateness (how late a
@@ -360,6 +361,12 @@ def run(workers: int, population: int, args, tmp: Path, domain: int) -> dict:
             p.start()
             procs.append(p)
         time.sleep(args.warmup)
+        # Warm-up also lasts until the manager has accepted a robot: on a loaded machine the
+        # generators can take longer than --warmup to start, and the window must be steady.
+        deadline = time.monotonic() + 120.0
+        while watch.next()["robots_trained"] == 0:
+            if time.monotonic() > deadline:
+                raise RuntimeError("the manager accepted no robot in 120 s of warm-up")
         stop["measure"].set()
         first = watch.next()
         cpu0, t0 = _proc_cpu_s(manager.pid), time.monotonic()
