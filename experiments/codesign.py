@@ -119,12 +119,14 @@ def main(argv=None) -> int:
                        str(config), "--task", args.task, "--method", method, "--seed",
                        str(seed), "--out", str(out), "--workers", str(args.workers)]
                 print(f"[codesign] {' '.join(cmd)}", flush=True)
+                resumed = (out / "checkpoint.json").exists()  # wall_s then times the last leg
                 start = time.monotonic()
                 code = subprocess.call(cmd, env=env)
                 wall = time.monotonic() - start
                 out.mkdir(parents=True, exist_ok=True)
                 atomic_write_json(done, {
                     "command": cmd, "returncode": code, "wall_s": round(wall, 1),
+                    "resumed": resumed,
                     "label": label(name), "method": name, "workers": args.workers,
                     "cpus": os.cpu_count(), "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
                 print(f"[codesign] {name} seed {seed}: exit {code} after {wall:.0f} s",

@@ -163,7 +163,10 @@ def export(run: Path, out: Path) -> dict:
             "steps_per_update": config["ppo"]["num_steps"] * config["ppo"]["num_envs"],
             "best_per_generation": [r["best_fitness"] for r in reports],
             "env_steps_per_generation": steps,
-            "final_best": reports[-1]["best_fitness"], "wall_s": driver.get("wall_s"),
+            "final_best": reports[-1]["best_fitness"],
+            # a resumed run's driver timed only its last leg: no run wall time for it
+            "wall_s": None if driver.get("resumed") else driver.get("wall_s"),
+            "resumed": bool(driver.get("resumed")),
             "workers": driver.get("workers"), "rows": rows}
 
 
@@ -233,7 +236,7 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                                      for r in rows) / len(rows),
                      "jump_start": (k["initial_return"] - k["fresh_initial_return"]).tolist(),
                      "gain": (k["fitness"] - k["initial_return"]).tolist()})
-        timed = [r for r in group if r["wall_s"]]   # runs the driver finished and timed
+        timed = [r for r in group if r["wall_s"]]   # runs the driver timed whole
         walls = [r["wall_s"] for r in timed]
         robots_h = [r["robots"] / (r["wall_s"] / 3600) for r in timed]
         env = sum(row["env_steps"] for row in rows)
@@ -242,6 +245,7 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
         timed_sim = sum(row["sim_steps"] for r in timed for row in r["rows"])
         comp.append({"task": task, "method": method, "runs": len(group),
                      "run_wall_s": walls, "robots_per_hour": robots_h,
+                     "resumed_runs": sum(r.get("resumed", False) for r in group),
                      "workers": g["workers"],
                      "env_steps_per_s_per_worker": env / worker_s,
                      "sim_steps_per_s_per_worker": sim / worker_s,
@@ -281,8 +285,10 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
     for c in comp:
         system = "—" if c["sim_steps_per_s_system"] is None else \
             f"{c['sim_steps_per_s_system']:.0f}"
+        untimed = c["runs"] - len(c["run_wall_s"])
+        note = f" ({untimed} not timed: resumed or run by hand)" if untimed else ""
         md.append(f"| {c['task']} | {c['method']} | {c['runs']} | "
-                  f"{_ms(c['run_wall_s'], '.0f')} | {_ms(c['robots_per_hour'], '.0f')} | "
+                  f"{_ms(c['run_wall_s'], '.0f')}{note} | {_ms(c['robots_per_hour'], '.0f')} | "
                   f"{c['env_steps_per_s_per_worker']:.0f} | "
                   f"{c['sim_steps_per_s_per_worker']:.0f} | {system} |")
     return "\n".join(md) + "\n", {"final": fin, "jump_start": jump, "compute": comp}

@@ -2,6 +2,7 @@
 import csv
 import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -82,6 +83,27 @@ def test_an_exported_folder_summarizes_as_its_run(summarized, tmp_path):
     assert runs["gat-local"]["env_steps_per_generation"][-1] == \
         sum(int(r["env_steps"]) for r in _rows(summarized / "Thrower-v0" / "gat-local-seed3"))
     assert (again / "fitness-env-steps.png").stat().st_size > 0
+
+
+def test_a_resumed_run_gets_no_run_wall_time(summarized, tmp_path):
+    # the driver times only the leg it ran, so a resumed run's wall time would read as a fast
+    # run: the summary leaves it out of run wall time and robots per hour
+    for method, resumed in (("mlp", True), ("gat-local", False)):
+        folder = tmp_path / "Thrower-v0" / f"{method}-seed3"
+        shutil.copytree(summarized / "Thrower-v0" / f"{method}-seed3", folder)
+        (folder / "driver.json").write_text(json.dumps(
+            {"method": method, "label": method, "returncode": 0, "wall_s": 100.0,
+             "resumed": resumed, "workers": 2}))
+    _module("summarize_codesign").main([str(tmp_path / "Thrower-v0" / "mlp-seed3"),
+                                        str(tmp_path / "Thrower-v0" / "gat-local-seed3"),
+                                        "--out", str(tmp_path / "out")])
+    comp = {c["method"]: c for c in
+            json.loads((tmp_path / "out" / "summary.json").read_text())["compute"]}
+    assert comp["mlp"]["run_wall_s"] == [] and comp["mlp"]["robots_per_hour"] == []
+    assert comp["mlp"]["resumed_runs"] == 1 and comp["mlp"]["sim_steps_per_s_system"] is None
+    assert comp["gat-local"]["run_wall_s"] == [100.0] and comp["gat-local"]["resumed_runs"] == 0
+    assert "| Thrower-v0 | mlp | 1 | — (1 not timed" in \
+        (tmp_path / "out" / "summary.md").read_text()
 
 
 def test_a_variant_run_gets_its_keys_and_label(tmp_path):
