@@ -245,7 +245,7 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
         timed_sim = sum(row["sim_steps"] for r in timed for row in r["rows"])
         comp.append({"task": task, "method": method, "runs": len(group),
                      "run_wall_s": walls, "robots_per_hour": robots_h,
-                     "resumed_runs": sum(r.get("resumed", False) for r in group),
+                     "resumed_runs": sum(r["resumed"] for r in group),
                      "workers": g["workers"],
                      "env_steps_per_s_per_worker": env / worker_s,
                      "sim_steps_per_s_per_worker": sim / worker_s,
