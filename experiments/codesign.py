@@ -19,7 +19,8 @@ folder as <label>-seed<k>.yaml). A run's label is its method with "/" as "_".
 Each finished run's small files (and robots.csv, see summarize_codesign.py) are exported to
 RESULTS/<task>/<label>-seed<k>/ at once; with --commit they are committed there and then, so the
 experiment can span sessions and machines. Create OUT/HOLD to hold the next run back (remove it
-to go on). Each run folder gets driver.json: the command, the exit code and the run's wall time.
+to go on). Each run folder gets driver.json: the command, the exit code, the run's wall time and
+the host's CPU (its SIMD flags decide a run's last bits).
 """
 from __future__ import annotations
 
@@ -75,6 +76,30 @@ def resolve(method: str, config: Path, dest: Path) -> tuple[str, Path]:
     return base, dest
 
 
+# the CPU features that choose torch's and MKL's kernels, and so a run's last bits
+SIMD_FLAGS = ("avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_bf16", "amx_tile")
+
+
+def host(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
+    """Return this host's CPU model and the SIMD flags it has of SIMD_FLAGS.
+
+    The same job on hosts with other SIMD gives other bits (torch and MKL pick kernels by
+    them), so driver.json records them beside a run.
+    """
+    model, flags = "", set()
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        text = ""
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "model name" and not model:
+            model = value.strip()
+        elif key.strip() == "flags" and not flags:
+            flags = set(value.split())
+    return {"cpu": model or None, "simd": [f for f in SIMD_FLAGS if f in flags]}
+
+
 def exported(results: Path, task: str, name: str, seed: int) -> bool:
     done = results / task / f"{label(name)}-seed{seed}" / "driver.json"
     return done.exists() and json.loads(done.read_text())["returncode"] == 0
@@ -128,7 +153,8 @@ def main(argv=None) -> int:
                     "command": cmd, "returncode": code, "wall_s": round(wall, 1),
                     "resumed": resumed,
                     "label": label(name), "method": name, "workers": args.workers,
-                    "cpus": os.cpu_count(), "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+                    "cpus": os.cpu_count(), "host": host(),
+                    "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
                 print(f"[codesign] {name} seed {seed}: exit {code} after {wall:.0f} s",
                       flush=True)
                 if code != 0:

@@ -119,3 +119,18 @@ def test_a_variant_run_gets_its_keys_and_label(tmp_path):
         ("mlp", ROOT / "config" / "codesign.yaml")
     with pytest.raises(SystemExit, match="unknown method"):
         codesign.resolve("gat-nothing", ROOT / "config" / "codesign.yaml", tmp_path / "x.yaml")
+
+
+def test_driver_records_the_hosts_cpu_and_simd(tmp_path):
+    # the same job gives other last bits on a host with other SIMD (torch and MKL choose their
+    # kernels by it), so each run's driver.json says which CPU ran it
+    codesign = _module("codesign")
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: AMD EPYC 9B14\n"
+                    "flags\t\t: fpu sse2 avx2 fma avx512f avx512bw avx512vl\n\n"
+                    "processor\t: 1\nmodel name\t: AMD EPYC 9B14\nflags\t\t: fpu\n")
+    assert codesign.host(info) == {"cpu": "AMD EPYC 9B14",
+                                   "simd": ["avx2", "fma", "avx512f", "avx512bw", "avx512vl"]}
+    assert codesign.host(tmp_path / "missing") == {"cpu": None, "simd": []}
+    here = codesign.host()
+    assert isinstance(here["simd"], list) and set(here["simd"]) <= set(codesign.SIMD_FLAGS)
