@@ -145,8 +145,16 @@ def test_driver_records_the_hosts_cpu_and_simd(tmp_path):
     assert codesign.host(info) == {"cpu": "AMD EPYC 9B14",
                                    "simd": ["avx2", "fma", "avx512f", "avx512bw", "avx512vl"]}
     assert codesign.host(tmp_path / "missing") == {"cpu": None, "simd": []}
-    here = codesign.host()
-    assert isinstance(here["simd"], list) and set(here["simd"]) <= set(codesign.SIMD_FLAGS)
+    # this host, against torch's own reading of its CPU (it picks its kernels by it)
+    import torch
+    here, torch_sees = codesign.host(), torch.backends.cpu.get_cpu_capability()
+    assert here["cpu"], "no CPU model read from /proc/cpuinfo"
+    if torch_sees in ("AVX2", "AVX512"):
+        assert {"avx2", "fma"} <= set(here["simd"]), (torch_sees, here)
+    if torch_sees == "AVX512":
+        assert {"avx512f", "avx512bw", "avx512vl"} <= set(here["simd"]), (torch_sees, here)
+    if {"avx2", "fma"} <= set(here["simd"]):  # torch uses AVX2 where the CPU has it
+        assert torch_sees in ("AVX2", "AVX512"), (torch_sees, here)
 
 
 def test_driver_records_the_source_tree_a_run_trains_with(tmp_path):

@@ -1,7 +1,7 @@
 """Property tests over arbitrary bodies (hypothesis): invariants that must hold for any input."""
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -33,8 +33,7 @@ def test_any_body_is_either_valid_or_rejected_with_a_reason(body):
 @settings(max_examples=200, deadline=None)
 @given(bodies)
 def test_build_graph_invariants_hold_for_every_valid_body(body):
-    if not is_valid(body):
-        return
+    assume(is_valid(body))  # hypothesis says so (unsatisfiable) if it finds none
     g = build_graph(body)
     filled = int((body != 0).sum())
     assert len(g.voxel_cells) == filled
@@ -54,9 +53,9 @@ def test_build_graph_invariants_hold_for_every_valid_body(body):
 @settings(max_examples=100, deadline=None)
 @given(bodies, st.integers(0, 2**32 - 1))
 def test_mutation_never_returns_an_invalid_or_seen_body(body, seed):
-    if not is_valid(body):
-        return
+    assume(is_valid(body))
     child = mutate(body, np.random.default_rng(seed), mutation_rate=0.3, num_attempts=20)
-    if child is not None:
-        assert is_valid(child) and child.shape == body.shape
-        assert body_hash(child) != body_hash(body)
+    # no child within 20 attempts is allowed (a 1x1 body has none), but not for every body
+    assume(child is not None)
+    assert is_valid(child) and child.shape == body.shape
+    assert body_hash(child) != body_hash(body)

@@ -57,19 +57,63 @@ def mutated(base: dict):
                                       **t[1]})
 
 
-@settings(max_examples=400, deadline=None, database=None)
-@given(mutated(HEARTBEAT) | json_values)
-def test_the_fast_path_never_accepts_what_jsonschema_refuses_heartbeat(payload):
-    if _fast("heartbeat")(payload):
-        assert slow_valid("heartbeat", payload), payload
+# per key, values on both sides of its schema's edge (a bool is no integer, 1.0 is one, a
+# pattern's "$" takes no newline, ...): a payload with one or two of them is valid about as
+# often as not, so the fast path is tried where it could go wrong
+TEXT = ["x", "x" * 128, "", "x" * 129, 1, None]
+COUNT = [0, 2**40, 1.0, -0.0, -1, True, 1.5, "1"]
+NUMBER_OR_NULL = [None, -0.0, 1.5, 2**40, float("nan"), float("inf"), True, "1"]
+EDGES = {
+    "schema": ["codesign_ros/heartbeat/2", "codesign_ros/population/1", "codesign_ros/x/1"],
+    "worker": TEXT, "job_id": TEXT, "task": TEXT, "method": TEXT, "body": TEXT,
+    "state": ["training", "released", "Training", None],
+    "run_id": [RUN_ID, RUN_ID.upper(), RUN_ID + "\n", RUN_ID[:-1]],
+    "lease_token": [TOKEN, TOKEN + "\n", TOKEN.replace(".", "")],
+    "update": COUNT, "generation": COUNT, "robots_trained": COUNT, "id": COUNT, "born": COUNT,
+    "budget": [1, 0, 2**40, 1.0, True], "finished": [True, False, 0, None],
+    "parent": [None, 0, 3, -1, True, 1.5], "fitness": NUMBER_OR_NULL,
+    "initial_return": NUMBER_OR_NULL, "eval_return": NUMBER_OR_NULL,
+    "robots": [[], [ROBOT], [ROBOT, {}], {}],
+}
 
 
-@settings(max_examples=200, deadline=None, database=None)
-@given(mutated(POPULATION), mutated(ROBOT))
-def test_the_fast_path_never_accepts_what_jsonschema_refuses_population(payload, robot):
-    payload = {**payload, "robots": [robot, ROBOT]} if "robots" in payload else payload
-    if _fast("population")(payload):
-        assert slow_valid("population", payload), payload
+def near(base: dict):
+    """``base`` with at most one key dropped and up to two set to values at their edges."""
+    keys = sorted(base)
+    changes = st.lists(st.sampled_from(keys).flatmap(
+        lambda k: st.tuples(st.just(k), st.sampled_from(EDGES[k]))), max_size=2)
+    return st.tuples(st.sets(st.sampled_from(keys), max_size=1), changes).map(
+        lambda t: {**{k: v for k, v in base.items() if k not in t[0]}, **dict(t[1])})
+
+
+def _fast_agrees(schema: str, strategy, examples: int, at_least: int) -> None:
+    """Check on ``examples`` drawn payloads that the fast path accepts only what jsonschema does,
+    and that at least ``at_least`` of them took the fast path, so that the check checked."""
+    taken = []
+
+    @settings(max_examples=examples, deadline=None, database=None)
+    @given(strategy)
+    def check(payload):
+        fast = _fast(schema)(payload)
+        if fast:
+            assert slow_valid(schema, payload), payload
+        taken.append(bool(fast))
+
+    check()
+    assert sum(taken) >= at_least, (f"only {sum(taken)} of {len(taken)} {schema} payloads took "
+                                    "the fast path: the check above tested nothing")
+
+
+def test_the_fast_path_never_accepts_what_jsonschema_refuses_heartbeat():
+    # a check that tried the fast path on fewer than 1 in 20 of its payloads tested little
+    # (about 1 in 8 take it: 47 of 400 when the floor was set)
+    _fast_agrees("heartbeat", near(HEARTBEAT) | mutated(HEARTBEAT) | json_values, 400, 20)
+
+
+def test_the_fast_path_never_accepts_what_jsonschema_refuses_population():
+    robots = st.tuples(near(POPULATION) | mutated(POPULATION), near(ROBOT) | mutated(ROBOT)).map(
+        lambda t: {**t[0], "robots": [t[1], ROBOT]} if "robots" in t[0] else t[0])
+    _fast_agrees("population", robots, 300, 15)
 
 
 @settings(max_examples=200, deadline=None, database=None)
