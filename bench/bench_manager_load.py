@@ -5,7 +5,8 @@ weights and results have a real run's sizes; 10 s leases; rerun off; a budget it
 serves W simulated workers, spread over P load-generator processes (one rclpy node each). Each
 simulated worker speaks the trainer worker's protocol (codesign_ros/nodes/trainer_worker.py):
 it calls get_job every poll period while idle, claims a job with a heartbeat at once, sends a
-heartbeat (state training) every second, and after ``--train-s`` seconds publishes its result:
+heartbeat (state training) every second, stops a job whose holder the manager's status names as
+another worker (codesign_ros/pool.py's rule), and after ``--train-s`` seconds publishes its result:
 the job's untrained weights (the inherited ones, or a fresh actor-critic from the job's seed),
 made into a result blob by the package's own JobResult, as train_job and the worker make it.
 
@@ -77,8 +78,18 @@ def _generator(index: int, workers: int, args: dict, env: dict, stop, out_queue)
 
     from codesign_ros import weights
     from codesign_ros.evolution import REPLAY_KEYS, Job, JobResult
-    from codesign_ros.nodes.common import GET_JOB, JOB_WEIGHTS, LATCHED, PROGRESS, RELIABLE, RESULTS
+    from codesign_ros.leases import nonce
+    from codesign_ros.nodes.common import (
+        GET_JOB,
+        JOB_WEIGHTS,
+        LATCHED,
+        PROGRESS,
+        RELIABLE,
+        RESULTS,
+        STATUS,
+    )
     from codesign_ros.policies import PolicyConfig, make_actor_critic
+    from codesign_ros.pool import SETTLE_S
     from codesign_ros.ppo import evaluation_seed
     from codesign_ros.wire import WireError, check_blob, decode_json, encode_json
 
@@ -114,8 +125,27 @@ def _generator(index: int, workers: int, args: dict, env: dict, stop, out_queue)
             for i in range(workers)]
     stats = {"get_job_calls": 0, "jobs": 0, "refused": 0, "heartbeats": 0, "results": 0,
              "released": 0, "late_max_s": 0.0, "late_sum_s": 0.0, "late_n": 0,
-             "result_build_s": 0.0, "sent": []}
+             "result_build_s": 0.0, "sent": [], "stopped": 0, "stopped_s": 0.0}
     measuring = {"on": False}
+
+    def on_status(msg) -> None:
+        # a job whose claimed lease another worker holds is stopped, as the worker does
+        try:
+            holders = json.loads(msg.data).get("holders", {})
+        except (ValueError, AttributeError):
+            return
+        now = time.monotonic()
+        for sim in sims:
+            job = sim.job
+            if job is None or now - sim.claimed_at < SETTLE_S:
+                continue
+            holder = holders.get(job["job_id"])
+            if holder is not None and holder != nonce(job["lease_token"]):
+                stats["stopped"] += 1
+                stats["stopped_s"] += now - sim.claimed_at
+                sim.job, sim.next_poll = None, now
+
+    node.create_subscription(String, STATUS, on_status, LATCHED)
 
     def beat(sim: SimWorker, state: str) -> None:
         job = sim.job
@@ -401,6 +431,10 @@ def run(workers: int, population: int, args, tmp: Path, domain: int) -> dict:
         "generations": last["generation"] - first["generation"],
         "leases_expired": last["leases"]["expired"] - first["leases"]["expired"],
         "duplicates_ignored": dups(last) - dups(first),
+        # jobs a simulated worker stopped because another held their lease, and the seconds
+        # of training they had had (the whole run)
+        "stopped_jobs": sum(g["stopped"] for g in gens.values()),
+        "stopped_s": round(sum(g["stopped_s"] for g in gens.values()), 1),
         "dropped": {k: v - first["dropped"].get(k, 0) for k, v in last["dropped"].items()
                     if v - first["dropped"].get(k, 0)},
         "manager_cpu_pct_of_core": round(100 * (cpu1 - cpu0) / elapsed, 1),
@@ -428,7 +462,9 @@ def report(r: dict) -> str:
              f"{r['seconds']:.0f} s measured):",
              f"  robots accepted per minute {r['robots_per_minute']:.0f}, generations "
              f"{r['generations']}, leases expired {r['leases_expired']}, duplicate results "
-             f"ignored {r['duplicates_ignored']}, other drops {r['dropped'] or 'none'}",
+             f"ignored {r['duplicates_ignored']}, jobs stopped for another holder "
+             f"{r['stopped_jobs']} ({r['stopped_s']:.0f} s of training), other drops "
+             f"{r['dropped'] or 'none'}",
              f"  manager CPU {r['manager_cpu_pct_of_core']:.1f}% of a core, peak RSS "
              f"{r['manager_peak_rss_mib']} MiB; generators' heartbeats late by up to "
              f"{r['generator_heartbeat_late_max_s']:.2f} s (mean "

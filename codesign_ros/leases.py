@@ -2,10 +2,21 @@
 
 A job is leased to one worker with a deadline and a fresh lease token; the worker's heartbeats,
 which carry the token, move the deadline; an expired lease puts the job back in the queue. A
-lease nobody claims with a heartbeat soon after it was handed out (``claim_timeout``; the
-answer went to another run's worker, or the worker died at once) expires early. Completion is
-idempotent by job id: the first result counts, a duplicate or a late one after a re-lease is
-reported as such and ignored.
+lease is held for the worker it was handed to until that worker claims it with its first
+heartbeat, or until ``claim_timeout`` passes (the answer went to another run's worker, or the
+worker died at once): no other worker gets the job meanwhile. Completion is idempotent by job
+id: the first result counts, a duplicate or a late one after a re-lease is reported as such
+and ignored.
+
+Where two managers share a namespace, both answer a worker's get_job call and the worker takes
+the first answer (a refusal comes faster than a job): the other manager's lease is never
+claimed. There, and only there, ``lease(reoffer=True)`` hands a lease unclaimed for
+``reoffer_after`` seconds out again when the queue is empty.
+
+A job is trained by one worker at a time. When two hold tokens of one job (a re-offer, a claim
+that came after its claim timeout, a worker cut off for longer than the lease timeout), the
+first claim to arrive holds the lease, and ``holders()`` (in the manager's status) names it by
+its token's nonce: the other worker sees it is not the holder and stops.
 
 Tokens are ``<nonce>.<HMAC(run secret, run id / job id / nonce)>``: the manager verifies a token
 without remembering it, so after a restart it still recognises the leases its previous life
@@ -21,7 +32,7 @@ import json
 import secrets
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .fsutil import atomic_write_bytes, atomic_write_json
@@ -77,6 +88,11 @@ class LeaseKey:
         return hmac.compare_digest(mac, self._mac(job_id, nonce))
 
 
+def nonce(token: str) -> str:
+    """Return the public half of a lease token: what the manager's status names a holder by."""
+    return token.partition(".")[0]
+
+
 @dataclass
 class Lease:
     job_id: str
@@ -86,30 +102,27 @@ class Lease:
     token: str
     claimed: bool = False
     offered_at: float = 0.0
-    offers: set[str] = field(default_factory=set)  # tokens handed out while it was unclaimed
-    seq: int = field(default=0, repr=False, compare=False)  # order it joined the book's leases
 
 
 class LeaseBook:
     """The jobs of one run: queued, leased to a worker, or done.
 
     A lease is handed out with a fresh token and is *unclaimed* until its worker's first
-    heartbeat. When several managers answer one ``get_job`` call (two runs in one namespace),
-    the worker takes one answer and the others' leases are never claimed; so when the queue is
-    empty, a lease still unclaimed ``reoffer_after`` seconds after it was handed out is handed
-    out again, with another token, and the first token to claim it holds it. Unclaimed leases
-    also expire after ``claim_timeout`` (at most the lease timeout); claimed ones after
-    ``lease_timeout`` without a heartbeat.
+    heartbeat: it expires after ``claim_timeout`` (at most the lease timeout) if no claim comes,
+    a claimed one after ``lease_timeout`` without a heartbeat. A valid token of the job claims
+    it back from the queue (its lease expired, or the manager restarted), or from an unclaimed
+    lease handed to another worker since: that token's worker was answered first and trains
+    already.
 
-    Every operation is O(1) but ``expire()`` when a lease is due (O(leases)) and ``lease()``
-    with the queue empty (O(unclaimed leases)): the manager calls them on every get_job, and
-    heartbeats come from every worker every second.
+    Every operation is O(1) but ``expire()`` when a lease is due (O(leases)) and a re-offer
+    (O(unclaimed leases)): the manager calls them on every get_job, and heartbeats come from
+    every worker every second.
     """
 
     def __init__(self, lease_timeout: float, clock=time.monotonic, key: LeaseKey | None = None,
-                 claim_timeout: float = 15.0, reoffer_after: float = 1.0):
-        if lease_timeout <= 0:
-            raise ValueError("lease_timeout must be > 0")
+                 claim_timeout: float = 5.0, reoffer_after: float = 1.0):
+        if lease_timeout <= 0 or claim_timeout <= 0:
+            raise ValueError("lease_timeout and claim_timeout must be > 0")
         self.timeout = float(lease_timeout)
         self.claim_timeout = min(float(claim_timeout), self.timeout)
         self.reoffer_after = float(reoffer_after)
@@ -120,14 +133,11 @@ class LeaseBook:
         self.done: set[str] = set()
         self._attempts: dict[str, int] = {}
         self._queued: set[str] = set()      # the queue's jobs, to look up
-        self._unclaimed: dict[str, Lease] = {}  # the leases not claimed yet
+        self._unclaimed: dict[str, Lease] = {}  # the leases not claimed yet, oldest first
         self._due = float("inf")            # no lease's deadline is earlier
-        self._seq = 0
 
     def _hold(self, lease: Lease) -> Lease:
         """Put ``lease`` in the book's leases."""
-        self._seq += 1
-        lease.seq = self._seq
         self.leases[lease.job_id] = lease
         if not lease.claimed:
             self._unclaimed[lease.job_id] = lease
@@ -148,23 +158,22 @@ class LeaseBook:
             self.queue.append(job_id)
             self._queued.add(job_id)
 
-    def lease(self, worker: str = "?") -> Lease | None:
+    def lease(self, worker: str = "?", reoffer: bool = False) -> Lease | None:
         """Return the next queued job with a fresh token, or None (call expire() first).
 
-        With the queue empty, the lease unclaimed longest (for at least ``reoffer_after``
-        seconds) is offered again instead.
+        ``reoffer`` (another manager shares the namespace): with the queue empty, the lease
+        unclaimed longest, for at least ``reoffer_after`` seconds, goes out again instead.
         """
         now = self.clock()
         if not self.queue:
-            stale = [lease for lease in self._unclaimed.values()
-                     if now - lease.offered_at >= self.reoffer_after]
+            if not reoffer:
+                return None
+            stale = [held for held in self._unclaimed.values()
+                     if now - held.offered_at >= self.reoffer_after]
             if not stale:
                 return None
-            # the first of self.leases among those offered longest ago
-            lease = min(stale, key=lambda held: (held.offered_at, held.seq))
-            lease.token = self.key.mint(lease.job_id)
-            lease.offers.add(lease.token)
-            lease.offered_at, lease.worker = now, worker
+            lease = min(stale, key=lambda held: held.offered_at)  # the first of equals
+            lease.token, lease.worker, lease.offered_at = self.key.mint(lease.job_id), worker, now
             lease.deadline = now + self.claim_timeout
             self._due = min(self._due, lease.deadline)
             lease.attempts = self._attempts[lease.job_id] = lease.attempts + 1
@@ -172,33 +181,27 @@ class LeaseBook:
         job_id = self.queue.pop(0)
         self._queued.discard(job_id)
         self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
-        token = self.key.mint(job_id)
         return self._hold(Lease(job_id, worker, now + self.claim_timeout,
-                                self._attempts[job_id], token, offered_at=now, offers={token}))
-
-    @staticmethod
-    def _holds(lease: Lease | None, token: str) -> bool:
-        return lease is not None and (token == lease.token or
-                                      (not lease.claimed and token in lease.offers))
+                                self._attempts[job_id], self.key.mint(job_id), offered_at=now))
 
     def heartbeat(self, job_id: str, token: str, worker: str = "?") -> bool:
         """Move the deadline of the lease ``token`` holds; False if it holds none.
 
-        A valid token of a job that waits in the queue (its lease was handed out before a
-        restart, or expired while the worker was slow) claims the job back.
+        A valid token of a job that waits in the queue, or whose lease nobody has claimed yet,
+        claims the job (see the class).
         """
         lease = self.leases.get(job_id)
-        if lease is None and job_id in self._queued and self.key.verify(job_id, token):
+        if lease is None:
+            if job_id not in self._queued or not self.key.verify(job_id, token):
+                return False
             self._dequeue(job_id)
             lease = self._hold(Lease(job_id, worker, self.clock() + self.timeout,
-                                     self._attempts.get(job_id, 0), token, claimed=True))
-        if not self._holds(lease, token):
+                                     self._attempts.get(job_id, 0), token))
+        elif token != lease.token and (lease.claimed or not self.key.verify(job_id, token)):
             return False
         if not lease.claimed:
-            del self._unclaimed[job_id]
+            self._unclaimed.pop(job_id, None)
         lease.worker, lease.claimed, lease.token = worker, True, token
-        if lease.offers:
-            lease.offers = set()
         lease.deadline = self.clock() + self.timeout  # later than it was: _due still holds
         return True
 
@@ -209,7 +212,7 @@ class LeaseBook:
         one again and again).
         """
         lease = self.leases.get(job_id)
-        if not self._holds(lease, token):
+        if lease is None or token != lease.token:
             return False
         self._drop(job_id)
         if front:
@@ -249,6 +252,11 @@ class LeaseBook:
             self._queued.add(lease.job_id)
         self._due = min((lease.deadline for lease in self.leases.values()), default=float("inf"))
         return expired
+
+    def holders(self) -> dict[str, str]:
+        """{job id: its holder's token nonce} of the claimed leases (the manager's status)."""
+        return {job_id: nonce(lease.token) for job_id, lease in self.leases.items()
+                if lease.claimed}
 
     @property
     def idle(self) -> bool:

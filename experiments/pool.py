@@ -27,8 +27,8 @@ from pathlib import Path
 
 from codesign_ros.fsutil import atomic_write_json
 from codesign_ros.nodes.processes import NodeProcesses
-from codesign_ros.nodes.trainer_worker import pool_stats
 from codesign_ros.policies import METHODS
+from codesign_ros.pool import pool_stats
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -3,7 +3,7 @@ import stat
 
 import pytest
 
-from codesign_ros.leases import LeaseBook, LeaseKey
+from codesign_ros.leases import LeaseBook, LeaseKey, nonce
 
 
 class Clock:
@@ -47,31 +47,68 @@ def test_a_lease_nobody_claims_expires_early():
     assert book.leases["a"].claimed and book.leases["a"].worker == "w1"
 
 
-def test_an_unclaimed_lease_is_offered_again_and_the_first_claim_holds_it():
-    # two runs' managers in one namespace both answer a worker's get_job call; the worker takes
-    # one answer, so the other manager's lease is never claimed: it must not sit idle
+def test_an_offered_lease_is_held_for_its_worker_until_its_claim_timeout():
+    # no second worker gets a job while the first one's claim may still be on its way
     clock = Clock()
-    book = LeaseBook(60.0, clock, claim_timeout=15.0, reoffer_after=1.0)
+    book = LeaseBook(60.0, clock, claim_timeout=5.0)
     book.add("a")
-    lost = book.lease("w1").token
-    clock.t = 0.5
-    assert book.lease("w2") is None  # too soon: w1's claim may still be on its way
-    clock.t = 1.5
-    again = book.lease("w2")
-    taken = again.token
-    assert (again.job_id, again.attempts) == ("a", 2) and taken != lost
-    assert book.heartbeat("a", taken, "w2")
-    assert not book.heartbeat("a", lost, "w1")  # the first claim holds the lease
-    clock.t = 3.0
-    assert book.lease("w3") is None  # a claimed lease is not offered again
-    assert book.complete("a", taken) == "accepted"
-    # a slow claim of the first offer still wins when it arrives first
-    book.add("b")
     first = book.lease("w1").token
-    clock.t = 5.0
-    second = book.lease("w2").token
-    assert book.heartbeat("b", first, "w1") and not book.heartbeat("b", second, "w2")
-    assert book.leases["b"].worker == "w1"
+    for t in (0.5, 1.5, 4.9):
+        clock.t = t
+        book.expire()
+        assert book.lease("w2") is None, t
+    # the answer went nowhere (another run's worker took it, or w1 died at once): the job
+    # goes out again once its claim timeout has passed
+    clock.t = 5.1
+    assert [lease.job_id for lease in book.expire()] == ["a"]
+    second = book.lease("w2")
+    assert (second.job_id, second.attempts) == ("a", 2) and second.token != first
+    assert book.holders() == {}  # offered, claimed by nobody yet
+
+
+def test_where_managers_share_a_namespace_an_unclaimed_lease_goes_out_again():
+    # both managers answer a worker's get_job; it takes the first answer (a refusal is faster
+    # than a job), so the other lease is never claimed: with reoffer (the manager sees another
+    # manager's status publisher) it goes out again after reoffer_after, not the claim timeout
+    clock = Clock()
+    book = LeaseBook(60.0, clock, claim_timeout=5.0, reoffer_after=1.0)
+    book.add("a")
+    lost = book.lease("w1", reoffer=True).token
+    clock.t = 0.5
+    assert book.lease("w2", reoffer=True) is None  # too soon: w1's claim may be on its way
+    clock.t = 1.5
+    assert book.lease("w2") is None                  # alone in its namespace: held for w1
+    again = book.lease("w2", reoffer=True)
+    assert (again.job_id, again.attempts) == ("a", 2) and again.token != lost
+    assert book.heartbeat("a", again.token, "w2")
+    assert not book.heartbeat("a", lost, "w1")  # the first claim holds it
+    assert book.lease("w3", reoffer=True) is None  # a claimed lease is not offered again
+
+
+def test_the_first_claim_to_arrive_holds_the_lease_and_the_status_names_it():
+    clock = Clock()
+    book = LeaseBook(60.0, clock, claim_timeout=5.0)
+    book.add("a")
+    slow = book.lease("w1").token
+    clock.t = 6.0
+    book.expire()
+    fresh = book.lease("w2").token
+    # w1's claim comes late, while w2's offer is unclaimed: w1, training since its answer,
+    # keeps the job; w2's claim is refused, and the status tells w2 who holds it
+    assert book.heartbeat("a", slow, "w1")
+    assert not book.heartbeat("a", fresh, "w2")
+    assert book.leases["a"].worker == "w1" and book.holders() == {"a": nonce(slow)}
+    assert not book.release("a", fresh)  # w2 holds nothing to give back
+    assert book.complete("a", slow) == "accepted" and book.holders() == {}
+    # a claimed lease is never taken over, not even by an earlier token of the job
+    book.add("b")
+    old = book.lease("w1").token
+    clock.t = 20.0
+    book.expire()
+    new = book.lease("w2").token
+    assert book.heartbeat("b", new, "w2")
+    assert not book.heartbeat("b", old, "w1") and book.holders() == {"b": nonce(new)}
+    assert book.lease("w3") is None
 
 
 def test_results_count_once_even_after_a_re_lease():
@@ -140,9 +177,9 @@ def test_a_released_lease_is_next_in_line():
 
 
 class _Reference:
-    """LeaseBook as it was before its operations were made O(1): the plain scans."""
+    """LeaseBook with plain scans, as it was before its operations were made O(1)."""
 
-    def __init__(self, timeout, clock, key, claim_timeout=15.0, reoffer_after=1.0):
+    def __init__(self, timeout, clock, key, claim_timeout=5.0, reoffer_after=1.0):
         from codesign_ros.leases import Lease
         self.Lease, self.timeout, self.clock, self.key = Lease, timeout, clock, key
         self.claim_timeout, self.reoffer_after = min(claim_timeout, timeout), reoffer_after
@@ -152,31 +189,24 @@ class _Reference:
         if job_id not in self.done and job_id not in self.leases and job_id not in self.queue:
             self.queue.append(job_id)
 
-    def lease(self, worker="?"):
+    def lease(self, worker="?", reoffer=False):
         now = self.clock()
         if not self.queue:
             stale = [lease for lease in self.leases.values()
                      if not lease.claimed and now - lease.offered_at >= self.reoffer_after]
-            if not stale:
+            if not reoffer or not stale:
                 return None
             lease = min(stale, key=lambda held: held.offered_at)
-            lease.token = self.key.mint(lease.job_id)
-            lease.offers.add(lease.token)
-            lease.offered_at, lease.worker = now, worker
+            lease.token, lease.worker, lease.offered_at = self.key.mint(lease.job_id), worker, now
             lease.deadline = now + self.claim_timeout
             lease.attempts = self._attempts[lease.job_id] = lease.attempts + 1
             return lease
         job_id = self.queue.pop(0)
         self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
-        token = self.key.mint(job_id)
-        lease = self.Lease(job_id, worker, now + self.claim_timeout, self._attempts[job_id],
-                           token, offered_at=now, offers={token})
+        lease = self.Lease(job_id, worker, now + self.claim_timeout,
+                           self._attempts[job_id], self.key.mint(job_id), offered_at=now)
         self.leases[job_id] = lease
         return lease
-
-    def _holds(self, lease, token):
-        return lease is not None and (token == lease.token or
-                                      (not lease.claimed and token in lease.offers))
 
     def heartbeat(self, job_id, token, worker="?"):
         lease = self.leases.get(job_id)
@@ -184,14 +214,16 @@ class _Reference:
             self.queue.remove(job_id)
             lease = self.leases[job_id] = self.Lease(job_id, worker, 0.0,
                                                      self._attempts.get(job_id, 0), token)
-        if not self._holds(lease, token):
+        if lease is None or (token != lease.token and
+                             (lease.claimed or not self.key.verify(job_id, token))):
             return False
-        lease.worker, lease.claimed, lease.token, lease.offers = worker, True, token, set()
+        lease.worker, lease.claimed, lease.token = worker, True, token
         lease.deadline = self.clock() + self.timeout
         return True
 
     def release(self, job_id, token):
-        if not self._holds(self.leases.get(job_id), token):
+        lease = self.leases.get(job_id)
+        if lease is None or token != lease.token:
             return False
         del self.leases[job_id]
         self.queue.insert(0, job_id)
@@ -218,6 +250,10 @@ class _Reference:
             self.queue.append(lease.job_id)
         return expired
 
+    def holders(self):
+        return {j: lease.token.split(".")[0] for j, lease in self.leases.items()
+                if lease.claimed}
+
 
 class _CountingKey(LeaseKey):
     """Tokens from a counter: two books minting in the same order get the same tokens."""
@@ -233,9 +269,9 @@ class _CountingKey(LeaseKey):
 
 
 def _state(book):
-    return (list(book.queue), sorted(book.done),
+    return (list(book.queue), sorted(book.done), book.holders(),
             [(j, lease.worker, lease.deadline, lease.attempts, lease.token, lease.claimed,
-              lease.offered_at, sorted(lease.offers)) for j, lease in book.leases.items()])
+              lease.offered_at) for j, lease in book.leases.items()])
 
 
 def test_the_book_does_what_the_plain_scans_did():
@@ -244,7 +280,8 @@ def test_the_book_does_what_the_plain_scans_did():
 
     jobs = st.sampled_from(["a", "b", "c", "d"])
     ops = st.lists(st.one_of(
-        st.tuples(st.just("add"), jobs), st.tuples(st.just("lease"), st.sampled_from("xy")),
+        st.tuples(st.just("add"), jobs),
+        st.tuples(st.just("lease"), st.sampled_from("xy"), st.booleans()),
         st.tuples(st.just("beat"), st.integers(0, 30), jobs),
         st.tuples(st.just("release"), st.integers(0, 30), jobs),
         st.tuples(st.just("complete"), st.integers(0, 30), jobs),
@@ -268,7 +305,7 @@ def test_the_book_does_what_the_plain_scans_did():
                 name = "heartbeat" if op[0] == "beat" else op[0]
                 assert getattr(new, name)(*args) == getattr(old, name)(*args), op
             elif op[0] == "lease":
-                a, b = new.lease(op[1]), old.lease(op[1])
+                a, b = new.lease(op[1], op[2]), old.lease(op[1], op[2])
                 assert (a and (a.job_id, a.token)) == (b and (b.job_id, b.token)), op
                 if a:
                     tokens.append(a.token)

@@ -11,7 +11,7 @@ import sys
 
 from codesign_ros.config import load_config
 from codesign_ros.evolution import run_codesign
-from codesign_ros.nodes.trainer_worker import pool_stats
+from codesign_ros.pool import pool_stats
 
 SMOKE = "config/smoke.yaml"
 

@@ -49,6 +49,7 @@ from .common import (
     PROGRESS,
     RESULTS,
     STATUS,
+    ParameterError,
     declare,
     node_main,
 )
@@ -62,6 +63,8 @@ PARAMETERS = {
     "population_size": (0, "robots per generation; 0: from the config"),
     "robots": (0, "budget, robots trained; 0: from the config"),
     "lease_timeout_s": (120.0, "seconds a job stays leased without a heartbeat"),
+    "claim_timeout_s": (5.0, "seconds a job handed out is held for its worker's first "
+                             "heartbeat (its claim) before it goes out again"),
     "max_blob_bytes": (DEFAULT_MAX_BLOB, "largest weight blob accepted"),
     "exit_when_done": (True, "stop the node when the run has finished"),
     "rerun": ("save", "Rerun view of the generations: save (output_dir/run.rrd), spawn (a "
@@ -110,6 +113,9 @@ class EvolutionManager(Node):
     def __init__(self):
         super().__init__("evolution_manager")
         p = declare(self, PARAMETERS)
+        for name in ("lease_timeout_s", "claim_timeout_s"):
+            if not p[name] > 0:
+                raise ParameterError(f"parameter {name} must be > 0, got {p[name]!r}")
         self.finished, self.exit_code = False, 0
         self.broken = False   # a write to the run folder failed: stop, and write nothing more
         self.dropped: Counter[str] = Counter()   # messages not taken, by reason (in the status)
@@ -136,11 +142,15 @@ class EvolutionManager(Node):
                                    f"{self.run.robots_trained} robots trained ({recovered} "
                                    "recovered from result files)")
         self.key = self.run.key
-        self.book = LeaseBook(float(p["lease_timeout_s"]), key=self.key)
+        self.book = LeaseBook(float(p["lease_timeout_s"]), key=self.key,
+                              claim_timeout=float(p["claim_timeout_s"]))
         self.jobs: dict[str, Job] = {}   # job_id -> the job, made once
         self.newborns: dict[str, Robot] = {}  # job_id -> the robot, of the current generation
         self.population_changed = False  # a robot trained since the population was published
         self.last_lease = time.monotonic()
+        # another manager in this namespace (a second publisher of the status): its answers to
+        # get_job calls take some of ours, and unclaimed leases go out again (leases.py)
+        self.shared_namespace = False
         self.pub_weights = self.create_publisher(UInt8MultiArray, JOB_WEIGHTS, LATCHED)
         self.pub_gen = self.create_publisher(String, GENERATIONS, LATCHED)
         self.pub_status = self.create_publisher(String, STATUS, LATCHED)
@@ -256,7 +266,7 @@ class EvolutionManager(Node):
 
     def _on_get_job(self, response):
         self._expire()
-        lease = self.book.lease()
+        lease = self.book.lease(reoffer=self.shared_namespace)
         if lease is None:
             response.success = False
             response.message = ("run finished" if self.run.finished else
@@ -388,6 +398,7 @@ class EvolutionManager(Node):
         started = self.costs.start()
         try:
             self._expire()
+            self.shared_namespace = self.count_publishers(STATUS) > 1
             if self.population_changed:  # at most once a second: it is the whole population
                 self._publish_population()
             self._publish_status()
@@ -414,6 +425,9 @@ class EvolutionManager(Node):
             "generation": self.run.generation, "robots_trained": self.run.robots_trained,
             "budget": self.run.config.budget, "finished": self.run.finished,
             "queued": list(self.book.queue), "leased": sorted(self.book.leases),
+            # who holds each claimed lease (its token's nonce): a worker that is not the holder
+            # of the job it trains stops (leases.py)
+            "holders": self.book.holders(),
             "waiting_for_workers": waiting, "run_id": self.key.run_id,
             "dropped": dict(sorted(self.dropped.items())),
             "leases": {"expired": self.lease_events["expired"],
