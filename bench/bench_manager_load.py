@@ -60,7 +60,7 @@ class SimWorker:
 
     def __init__(self, name: str, first_poll: float):
         self.name = name
-        self.job: dict | None = None
+        self.lease: dict | None = None  # get_job's answer, as the worker's pool.Lease.payload
         self.request = None          # pending get_job future
         self.next_poll = first_poll
         self.next_beat = 0.0
@@ -136,26 +136,26 @@ def _generator(index: int, workers: int, args: dict, env: dict, stop, out_queue)
             return
         now = time.monotonic()
         for sim in sims:
-            job = sim.job
-            if job is None or now - sim.claimed_at < SETTLE_S:
+            lease = sim.lease
+            if lease is None or now - sim.claimed_at < SETTLE_S:
                 continue
-            holder = holders.get(job["job_id"])
-            if holder is not None and holder != nonce(job["lease_token"]):
+            holder = holders.get(lease["job_id"])
+            if holder is not None and holder != nonce(lease["lease_token"]):
                 stats["stopped"] += 1
                 stats["stopped_s"] += now - sim.claimed_at
-                sim.job, sim.next_poll = None, now
+                sim.lease, sim.next_poll = None, now
 
     node.create_subscription(String, STATUS, on_status, LATCHED)
 
     def beat(sim: SimWorker, state: str) -> None:
-        job = sim.job
+        lease = sim.lease
         pub_progress.publish(String(data=encode_json("heartbeat", {
-            "schema": "codesign_ros/heartbeat/2", "worker": sim.name, "job_id": job["job_id"],
-            "state": state, "run_id": job["run_id"], "lease_token": job["lease_token"],
+            "schema": "codesign_ros/heartbeat/2", "worker": sim.name, "job_id": lease["job_id"],
+            "state": state, "run_id": lease["run_id"], "lease_token": lease["lease_token"],
             "update": 0, "eval_return": None})))
         stats["heartbeats"] += 1
 
-    def on_job(sim: SimWorker, future) -> None:
+    def on_answer(sim: SimWorker, future) -> None:
         sim.request = None
         resp = future.result()
         now = time.monotonic()
@@ -164,7 +164,7 @@ def _generator(index: int, workers: int, args: dict, env: dict, stop, out_queue)
             sim.next_poll = now + poll_s
             return
         try:
-            sim.job = decode_json("job", resp.message)
+            sim.lease = decode_json("job", resp.message)
         except WireError:
             sim.next_poll = now + poll_s
             return
@@ -172,31 +172,31 @@ def _generator(index: int, workers: int, args: dict, env: dict, stop, out_queue)
         beat(sim, "training")  # the claim, at once, as the real worker does
         sim.claimed_at, sim.next_beat, sim.done_at = now, now + 1.0, now + train_s
 
-    def result_blob(name: str, job: dict, blob: bytes | None) -> bytes:
-        task = Job.from_json(job, blob)
-        if task.init_weights is not None:
-            model = weights.from_bytes(task.init_weights)
+    def result_blob(name: str, lease: dict, blob: bytes | None) -> bytes:
+        job = Job.from_json(lease, blob)
+        if job.init_weights is not None:
+            model = weights.from_bytes(job.init_weights)
         else:
-            cfg = dict(task.policy)
+            cfg = dict(job.policy)
             cfg["hidden"] = tuple(cfg["hidden"])
-            model = make_actor_critic(task.method, task.body, task.task, PolicyConfig(**cfg),
-                                      seed=task.init_seed)
-        header = {"job_id": task.job_id, "robot_id": str(task.robot_id), "fitness": "0.0",
-                  "eval_update": 0, "eval_seed": evaluation_seed(task.seed),
-                  "action_mode": task.ppo.action_mode,
-                  "episode_steps": task.ppo.episode_steps,
-                  "torch_threads": task.ppo.torch_threads}
+            model = make_actor_critic(job.method, job.body, job.task, PolicyConfig(**cfg),
+                                      seed=job.init_seed)
+        header = {"job_id": job.job_id, "robot_id": str(job.robot_id), "fitness": "0.0",
+                  "eval_update": 0, "eval_seed": evaluation_seed(job.seed),
+                  "action_mode": job.ppo.action_mode,
+                  "episode_steps": job.ppo.episode_steps,
+                  "torch_threads": job.ppo.torch_threads}
         assert set(header) >= set(REPLAY_KEYS)
-        fitness = float(task.robot_id % 97) / 97  # distinct, so the GA ranks something
-        res = JobResult(task.job_id, task.robot_id, fitness, 0.0, [], 0, 0, train_s,
-                        weights.to_bytes(model, header), name, job["run_id"],
-                        job["lease_token"])
-        return res.to_blob(task.method)
+        fitness = float(job.robot_id % 97) / 97  # distinct, so the GA ranks something
+        res = JobResult(job.job_id, job.robot_id, fitness, 0.0, [], 0, 0, train_s,
+                        weights.to_bytes(model, header), name, lease["run_id"],
+                        lease["lease_token"])
+        return res.to_blob(job.method)
 
     def tick() -> None:
         now = time.monotonic()
         for sim in sims:
-            if sim.job is not None:
+            if sim.lease is not None:
                 if now >= sim.next_beat:
                     late = now - sim.next_beat
                     if measuring["on"]:
@@ -206,31 +206,31 @@ def _generator(index: int, workers: int, args: dict, env: dict, stop, out_queue)
                     beat(sim, "training")
                     sim.next_beat = max(sim.next_beat + 1.0, now + 0.5)
                 if now >= sim.done_at:
-                    job = sim.job
+                    lease = sim.lease
                     blob = None
-                    if job["init_sha256"] is not None:
-                        blob = blobs.get((job["init_sha256"], job["job_id"]))
+                    if lease["init_sha256"] is not None:
+                        blob = blobs.get((lease["init_sha256"], lease["job_id"]))
                         if blob is None:
                             if now - sim.claimed_at > 30.0:  # the worker's weights_timeout_s
                                 beat(sim, "released")
                                 stats["released"] += 1
-                                sim.job, sim.next_poll = None, now
+                                sim.lease, sim.next_poll = None, now
                             continue
                     t0 = time.perf_counter()
                     msg = UInt8MultiArray()
-                    msg.data = result_blob(sim.name, job, blob)
+                    msg.data = result_blob(sim.name, lease, blob)
                     pub_result.publish(msg)
                     stats["result_build_s"] += time.perf_counter() - t0
                     stats["results"] += 1
-                    stats["sent"].append(job["job_id"])
-                    sim.job, sim.next_poll = None, time.monotonic() + poll_s
+                    stats["sent"].append(lease["job_id"])
+                    sim.lease, sim.next_poll = None, time.monotonic() + poll_s
             elif sim.request is None and now >= sim.next_poll:
                 if not client.service_is_ready():
                     sim.next_poll = now + poll_s
                     continue
                 stats["get_job_calls"] += 1
                 sim.request = client.call_async(Trigger.Request())
-                sim.request.add_done_callback(lambda f, s=sim: on_job(s, f))
+                sim.request.add_done_callback(lambda f, s=sim: on_answer(s, f))
                 sim.next_poll = now + 10.0  # an abandoned call is asked again (the worker: 10 s)
 
     node.create_timer(0.02, tick)
