@@ -194,10 +194,13 @@ def test_a_pool_survives_a_killed_manager_a_killed_worker_and_a_run_that_ends(
     assert not [name for name, log in logs.items() if "Traceback" in log], \
         [log[-2000:] for log in logs.values() if "Traceback" in log]
 
-    # the worker was killed in the middle of that job: it had started it and sent nothing
+    # the worker was killed in the middle of that job: it had started it (of /f2's run) and
+    # sent nothing since (one job at a time)
     killed_log = logs[killed_life]
-    robot = re.search(rf"training robot (\d+) \(job {re.escape(killed_job)}\)", killed_log)
-    assert robot and f"robot {robot.group(1)}: fitness" not in killed_log, killed_log[-2000:]
+    f2_id = json.loads((out["/f2"] / "run.json").read_text())["run_id"]
+    started = re.search(rf"training robot \d+ \(job {re.escape(killed_job)}\) of run {f2_id}",
+                        killed_log)
+    assert started and ": fitness " not in killed_log[started.end():], killed_log[-2000:]
 
     for ns, *_ in runs:
         assert (out[ns] / "generations.jsonl").read_text() == \
