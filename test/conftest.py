@@ -12,16 +12,21 @@ from codesign_ros.nodes.processes import NodeProcesses
 # of nodes). Under pytest-xdist every worker gets its own band of domains, so tests that run at
 # the same time on different cores never see each other's nodes; the band's place is drawn from
 # the run's id, so two test runs at once are unlikely to meet either.
+# The scripts' own default domains (make run and run_system.py 42, experiments/codesign.py 61,
+# the load and soak benchmarks 77) are left out, so a test never meets a run or a benchmark
+# started beside it with its defaults.
+_SCRIPT_DOMAINS = (42, 61, 77)
+_DOMAINS = [d for d in range(10, 100) if d not in _SCRIPT_DOMAINS]
 _RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID") or str(os.getpid())
 _WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])
-_BAND = 90 // max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
-_OFFSET = int(hashlib.sha256(_RUN.encode()).hexdigest(), 16) % 90
+_BAND = len(_DOMAINS) // max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+_OFFSET = int(hashlib.sha256(_RUN.encode()).hexdigest(), 16) % len(_DOMAINS)
 _domains = itertools.count()
 
 
 def _next_domain() -> int:
-    """A ROS domain in 10..99 that no other worker of this test run uses."""
-    return 10 + (_OFFSET + _WORKER * _BAND + next(_domains) % _BAND) % 90
+    """A ROS domain in 10..99, not a script's default, that no other worker of this run uses."""
+    return _DOMAINS[(_OFFSET + _WORKER * _BAND + next(_domains) % _BAND) % len(_DOMAINS)]
 
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
