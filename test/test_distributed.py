@@ -181,6 +181,12 @@ def test_a_bad_parameter_stops_the_manager_with_a_clear_error(system, tmp_path):
     log = system.log("manager2")
     assert "parameter lease_timeout_s must be a number, got 'soon'" in log
     assert "Traceback" not in log
+    manager = system.start("manager3", "evolution_manager", "claim_timeout_s:=0.0",
+                           f"output_dir:={tmp_path / 'run3'}")
+    assert manager.wait(timeout=60) == 2
+    log = system.log("manager3")
+    assert "parameter claim_timeout_s must be > 0, got 0.0" in log and "Traceback" not in log
+    assert not (tmp_path / "run3").exists()  # refused before the run folder is made
 
 
 def test_a_killed_manager_resumes_to_the_same_result(system, smoke_reference, tmp_path):
