@@ -335,6 +335,7 @@ class TrainerWorker(Node):
             self._beat("released")
         self.plan.end(outcome, at)
         self.cancel.clear()
+        self.outcome = None  # the next lease's heartbeats go out from its answer on
 
     def _beat(self, state: str) -> None:
         lease = self.plan.lease
