@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from .leases import nonce
 
@@ -99,7 +99,7 @@ class Lease:
     payload: dict                # get_job's answer
     since: float                 # when it was answered (the plan's clock)
     wall: float                  # the same, wall clock (the stats' start)
-    training: bool = field(default=False)
+    training: bool = False
 
     @property
     def job_id(self) -> str:
