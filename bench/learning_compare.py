@@ -76,7 +76,9 @@ def train_one(spec: dict) -> dict:
     body = np.array(spec["body_array"])
     model = make_actor_critic(method, body, spec["task"], PolicyConfig(**overrides),
                               seed=derive_seed(spec["seed"], 7))
-    cfg = PPOConfig(num_updates=spec["updates"], eval_interval=spec["every"], **ppo_keys)
+    # episode_steps 0: the task's own episodes (a shorter one is a quick look, not a result)
+    cfg = PPOConfig(num_updates=spec["updates"], eval_interval=spec["every"],
+                    **{"episode_steps": spec.get("episode_steps", 0), **ppo_keys})
     diagnosis = []  # the state dependence of the policy at each evaluation (diagnostics.py)
 
     def on_eval(entry):  # its own environment, no random draws: training is unchanged
@@ -91,6 +93,8 @@ def train_one(spec: dict) -> dict:
         "eval_seed": evaluation_seed(spec["seed"]), "action_mode": cfg.action_mode,
         "torch_threads": cfg.torch_threads})
     result = {k: spec[k] for k in ("task", "variant", "body", "seed", "updates", "every")}
+    if cfg.episode_steps:
+        result["episode_steps"] = cfg.episode_steps
     result.update(method=method, policy=overrides, ppo=ppo_keys, body_rows=body.tolist(),
                   curve=[[e["update"], e["eval_return"]] for e in res.curve],
                   train_return=[[e["update"], e["train_return"]] for e in res.curve],
@@ -270,6 +274,10 @@ def main(argv=None):
     ap.add_argument("--random-bodies", type=int, default=2)
     ap.add_argument("--updates", type=int, default=60)
     ap.add_argument("--every", type=int, default=20)
+    ap.add_argument("--episode-steps", type=int, default=0,
+                    help="steps per episode in training and evaluations; 0 (the default): the "
+                         "task's own. Shorter episodes are a quick look: their returns are not "
+                         "comparable with full ones, so give them an --out of their own")
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (one core each)")
     ap.add_argument("--out", default="results/learning_compare")
     ap.add_argument("--summary-only", action="store_true")
@@ -288,6 +296,8 @@ def main(argv=None):
         variants = check_variants(variants)
     except ValueError as exc:
         ap.error(str(exc))
+    if args.episode_steps < 0:
+        ap.error(f"--episode-steps must be >= 0 (0: the task's own), not {args.episode_steps}")
     out = Path(args.out)
     seeds = [int(s) for s in args.seeds.split(",")]
     if not args.summary_only:
@@ -306,6 +316,7 @@ def main(argv=None):
                         specs.append({"task": task, "variant": vname, "body": bname,
                                       "body_array": body.tolist(), "seed": seed,
                                       "updates": args.updates, "every": args.every,
+                                      "episode_steps": args.episode_steps,
                                       "path": str(path), "expect_curve": expect})
         print(f"{len(specs)} runs to do, {args.jobs} at a time", flush=True)
         start = time.perf_counter()

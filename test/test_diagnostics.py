@@ -86,14 +86,16 @@ def test_the_learning_benchmark_records_the_diagnosis_without_changing_training(
     import learning_compare as bench  # bench/ is on the tests' path (pytest.ini)
     spec = {"task": "Walker-v0", "variant": "gat-local/rows", "body": "b",
             "body_array": BODY.tolist(), "seed": 1, "updates": 2, "every": 1,
-            "path": str(tmp_path / "run.json"), "expect_curve": None}
+            "episode_steps": 50, "path": str(tmp_path / "run.json"), "expect_curve": None}
     first = bench.train_one(dict(spec))
     assert [d["update"] for d in first["state_dependence"]] == [0, 1, 2]
+    assert first["episode_steps"] == 50 and first["state_dependence"][0]["steps"] == 50
     assert json.loads((tmp_path / "run.json").read_text()) == first
     # the curve is training's own: the same run with the diagnosis left out gives it too
     from codesign_ros.ppo import PPOConfig, derive_seed, train_ppo
     model = make_actor_critic("gat-local", BODY, "Walker-v0", seed=derive_seed(1, 7))
-    res = train_ppo(model, "Walker-v0", PPOConfig(num_updates=2, eval_interval=1), seed=1)
+    res = train_ppo(model, "Walker-v0", PPOConfig(num_updates=2, eval_interval=1,
+                                                                 episode_steps=50), seed=1)
     assert [[e["update"], e["eval_return"]] for e in res.curve] == first["curve"]
     # a rerun that does not give its stored curve says so in its file, and in the summary
     again = bench.train_one({**spec, "expect_curve": first["curve"]})

@@ -244,6 +244,7 @@ def test_a_manager_without_workers_says_so_and_a_late_worker_finishes_the_run(
     assert final["finished"] and all(r["fitness"] is not None for r in final["robots"])
 
 
+@pytest.mark.slow
 def test_runs_on_one_domain_keep_to_themselves(system, ros_here, smoke_reference, tmp_path):
     # one domain, two namespaces: in /a, runs A (seed 0) and B (seed 1: another config) share
     # two workers; in /b, runs C and D (both seed 0: the same config, two folders) share two

@@ -18,6 +18,8 @@ import re
 import signal
 import time
 
+import pytest
+
 from codesign_ros.config import load_config
 from codesign_ros.evolution import run_codesign
 from codesign_ros.pool import pool_stats
@@ -76,6 +78,7 @@ class Watch:
                    for t, s in self.statuses[ns] if start <= t <= end)
 
 
+@pytest.mark.slow
 def test_a_pool_survives_a_killed_manager_a_killed_worker_and_a_run_that_ends(
         system, ros_here, smoke_reference, tmp_path):
     import rclpy

@@ -123,13 +123,16 @@ def test_bad_ppo_settings_are_rejected(kw, why):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method, updates, margin", [("mlp", 40, 1.0), ("gat-local", 60, 0.05)])
+@pytest.mark.parametrize("method, updates, margin", [("mlp", 20, 1.0), ("gat-local", 24, 0.05)])
 def test_ppo_learns_to_walk(method, updates, margin):
-    # Measured on this body (README, "How fast PPO learns here"): the MLP's deterministic
-    # return climbs to about 3 by 40 updates; the GAT's climbs steadily but slowly, to about
-    # 0.1 by 60 updates, from about 0.01 untrained (it stands still).
+    # The bars are what learning means on this body: untrained, it stands still (a return of
+    # about 0.01: its centre of mass moves a hundredth of a voxel); the MLP must carry it a
+    # voxel forward (a return of 1), the paper's GAT must climb clearly off the spot. At
+    # EvoGym's learning rate (2.5e-4) that took 40 updates (the MLP reached about 3) and 60
+    # (the GAT about 0.1). At 3e-3, as here, it takes less than half (measured, eval every 2:
+    # the MLP 1.19 at 16 updates, 2.66 at 20; the GAT 0.057 at 14, 0.147 at 20, 2.25 at 24).
     model = make_actor_critic(method, WALKER, "Walker-v0", seed=0)
-    cfg = PPOConfig(num_updates=updates, eval_interval=updates // 3)
+    cfg = PPOConfig(num_updates=updates, eval_interval=updates // 3, learning_rate=3e-3)
     res = train_ppo(model, "Walker-v0", cfg, seed=1)
     untrained = res.initial_return
     evals = [c["eval_return"] for c in res.curve]

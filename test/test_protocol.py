@@ -37,7 +37,8 @@ def test_the_check_reads_the_gain_at_the_count_not_the_best_before_it():
 def test_the_check_on_real_learning_benchmark_runs(tmp_path):
     learning_compare.main(["--tasks", "Walker-v0", "--variants", "mlp", "--seeds", "0,1",
                            "--random-bodies", "0", "--updates", "2", "--every", "1",
-                           "--jobs", "1", "--out", str(tmp_path), "--check"])
+                           "--episode-steps", "50", "--jobs", "1", "--out", str(tmp_path),
+                           "--check"])
     report = json.loads((tmp_path / "check-seeds0-1.json").read_text())["Walker-v0"]
     assert report["runs"] == 2 and report["updates"] is None   # 2 updates reach no candidate
     runs = learning_compare.load_runs(tmp_path)
