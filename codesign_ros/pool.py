@@ -228,6 +228,18 @@ class WorkerPlan:
     def give_up_call(self) -> None:
         self.request = None
 
+    def late_answer(self, label: str, payload: dict) -> Lease | None:
+        """Take a job that answers a call given up on, or None: the worker gives it back.
+
+        Its manager holds the job for this worker until the claim timeout: dropped, it would
+        wait there unclaimed. It is taken when the worker holds no lease and asks no other run
+        (the call was given up because the run fell silent; it has spoken since).
+        """
+        if self.lease is not None or self.request is not None or label not in self.runs:
+            return None
+        self.request = label
+        return self.answered(payload)
+
     def answered(self, payload: dict | None) -> Lease | None:
         """Take the pending call's answer: a job (its payload), or None (refused, not a job).
 

@@ -66,7 +66,8 @@ def test_a_killed_worker_loses_no_robot(system, ros_here, tmp_path):
 def test_a_worker_stopped_mid_job_gives_its_lease_back(system, tmp_path):
     out = tmp_path / "run"
     manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
-                           f"output_dir:={out}", "lease_timeout_s:=600.0")
+                           f"output_dir:={out}", "lease_timeout_s:=600.0",
+                           "claim_timeout_s:=600.0")
     quitter = system.start("quitter", "trainer_worker", "worker_name:=quitter")
     system.wait_log("quitter", "training robot")
     quitter.send_signal(signal.SIGTERM)
@@ -74,7 +75,8 @@ def test_a_worker_stopped_mid_job_gives_its_lease_back(system, tmp_path):
     assert "Traceback" not in system.log("quitter")
     system.wait_log("manager", "quitter gave job")
     system.start("finisher", "trainer_worker", "worker_name:=finisher")
-    # with a 600 s lease, finishing in time proves the job was released, not expired
+    # with a 600 s lease (and claim hold: a loaded machine's slow claim expires nothing),
+    # finishing in time proves the job was released, not expired
     assert manager.wait(timeout=300) == 0, system.log("manager")
     leases = json.loads((out / "status.json").read_text())["leases"]
     assert leases["released"] >= 1 and leases["expired"] == 0

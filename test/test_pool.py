@@ -35,9 +35,11 @@ def test_one_pool_serves_two_runs_each_exactly_as_alone(system, smoke_reference,
     run_codesign(load_config(SMOKE, seed=1), ref["/p2"])
     out = {"/p1": tmp_path / "p1", "/p2": tmp_path / "p2"}
     for ns, seed in (("/p1", 0), ("/p2", 1)):
+        # a job handed out is held for its worker for a minute, not 5 s: on a loaded machine
+        # a claim can take longer than 5 s, and no lease may expire here
         system.start(f"manager{ns[1:]}", "evolution_manager", f"config:={SMOKE}",
                      f"seed:={seed}", f"output_dir:={out[ns]}", "rerun:=off",
-                     remaps=(f"__ns:={ns}",))
+                     "claim_timeout_s:=60.0", remaps=(f"__ns:={ns}",))
     for ns in out:
         system.wait_log(f"manager{ns[1:]}", "waiting for trainer workers")
     workers = ("w1", "w2")
@@ -58,8 +60,11 @@ def test_one_pool_serves_two_runs_each_exactly_as_alone(system, smoke_reference,
         assert sorted(r["id"] for r in robots) == list(range(budget)), ns
         assert {r["worker"] for r in robots} <= set(workers), ns
         status = json.loads((out[ns] / "status.json").read_text())
-        # no lease expired or was given back, nothing dropped: no robot was trained twice
-        assert status["leases"] == {"expired": 0, "released": 0}, status
+        # no lease expired, nothing dropped: no robot was trained twice. A job given back is
+        # one that answered a call its worker had given up on (its manager busy making a
+        # generation on a loaded machine), never one a worker had started
+        late = sum(system.log(w).count(f" of {ns} back: a late answer") for w in workers)
+        assert status["leases"] == {"expired": 0, "released": late}, status
         assert status["dropped"] == {}, status
     # every result the pool sent was taken, once: the pool trained each robot of each run once
     served = {ns: sum(s["jobs_by_run"].get(ns, 0) for s in stats.values()) for ns in out}

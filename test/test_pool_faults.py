@@ -228,3 +228,29 @@ def test_a_pool_survives_a_killed_manager_a_killed_worker_and_a_run_that_ends(
           f"job {killed_job} of /f2: busy {pool['busy_fraction']:.1%} of the workers' lives, "
           f"{pool['window_busy_fraction']:.1%} from the first claim to the last result; "
           f"longest a worker was idle while /f2 or /f3 had a job queued: {max(gaps):.1f} s")
+
+
+
+def test_a_job_answering_a_call_given_up_on_goes_back_at_once(system, smoke_reference, tmp_path):
+    # A manager frozen (SIGSTOP) while its worker asks it for a job: the worker gives the call
+    # up after 10 s and asks again. Thawed, the manager answers both calls, each with a job it
+    # holds for the worker until the claim timeout (600 s here: a job left waiting would hang
+    # the run). The worker trains one and gives the other back at once: nothing expires.
+    out = tmp_path / "run"
+    manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
+                           f"output_dir:={out}", "rerun:=off", "claim_timeout_s:=600.0",
+                           "lease_timeout_s:=600.0")
+    system.wait_log("manager", "waiting for trainer workers")
+    system.start("w1", "trainer_worker", "worker_name:=w1")
+    system.wait_log("w1", "training robot 0 ")
+    manager.send_signal(signal.SIGSTOP)  # the worker's call after this job is not answered
+    try:
+        system.wait_log("w1", "gave up the call to /")
+    finally:
+        manager.send_signal(signal.SIGCONT)
+    system.wait_log("w1", "back: a late answer")
+    assert manager.wait(timeout=GUARD_S) == 0, system.log("manager")
+    assert (out / "generations.jsonl").read_text() == \
+        (smoke_reference / "generations.jsonl").read_text()
+    status = json.loads((out / "status.json").read_text())
+    assert status["leases"] == {"expired": 0, "released": 1}, status

@@ -98,7 +98,33 @@ def test_a_call_is_given_up_when_its_run_falls_silent_or_after_the_request_timeo
         assert not plan.call_overdue()
     clock.t += 0.5
     assert plan.call_overdue()
-    # an answer after the call was given up changes nothing (the node drops it unseen)
+
+
+def test_a_job_answering_a_call_given_up_on_is_taken_only_by_an_idle_worker():
+    # a manager busy making a generation falls silent and then answers: its job is held for
+    # this worker until the claim timeout, so the worker takes it if it is free, or the node
+    # gives it back at once (None)
+    clock = Clock()
+    plan = plan_with("/a", "/b", clock=clock)
+    plan.hear("/a", status(1))
+    plan.hear("/b", status(1))
+    plan.start_round()
+    assert plan.next_call() == "/a"
+    clock.t += STATUS_FRESH_S + 0.01
+    assert plan.call_overdue()
+    plan.give_up_call()
+    plan.hear("/b", status(1))
+    plan.start_round()
+    assert plan.next_call() == "/b"       # asking another run: the late job goes back
+    assert plan.late_answer("/a", job("0-1")) is None and plan.request == "/b"
+    lease = plan.answered(job("0-2"))
+    assert lease.run == "/b"
+    assert plan.late_answer("/a", job("0-3")) is None and plan.lease is lease  # busy
+    plan.end("result")
+    assert plan.late_answer("/gone", job("0-4")) is None  # a run not served
+    late = plan.late_answer("/a", job("0-5"))  # idle: taken, as an answer is
+    assert late.run == "/a" and late.job_id == "0-5" and plan.lease is late
+    assert plan.request is None and not plan.idle()
 
 
 def test_the_lease_is_lost_only_when_its_runs_status_names_another_holder():

@@ -71,6 +71,7 @@ PARAMETERS = {
 }
 AUTO = "auto"
 DISCOVERY_PERIOD_S = 2.0
+ABANDONED_KEEP_S = 120.0  # how long a call given up on may still be answered (then forgotten)
 
 
 def parse_runs(text: str) -> list[str] | None:
@@ -140,6 +141,7 @@ class TrainerWorker(Node):
         self.blobs: dict[tuple[str, str | None], bytes] = {}  # (sha256, job id) -> blob
         self.endpoints: dict[str, _Endpoints] = {}  # run label -> its ROS side
         self.call = None                       # the pending get_job future
+        self.abandoned: dict = {}              # calls given up on: future -> (run, when)
         # the training thread, its cancel flag and its outcome (set by it, read by the timers:
         # only the executor's thread touches the plan)
         self.thread: threading.Thread | None = None
@@ -241,10 +243,18 @@ class TrainerWorker(Node):
         elif plan.lease is not None and self.thread is None:
             self._maybe_start()
         if plan.call_overdue():
-            # its manager went away mid-call (killed, restarting): forget the call, ask again
-            self.endpoints[plan.request].client.remove_pending_request(self.call)
+            # its manager went away mid-call (killed, restarting) or is busy: ask again, and
+            # give back a job that still answers the call (on_answer)
+            self.get_logger().info(f"gave up the call to {plan.request}: no answer, and its "
+                                   "manager silent for 3 s or the call 10 s old")
+            self.abandoned[self.call] = (plan.request, time.monotonic())
             self.call = None
             plan.give_up_call()
+        for future, (label, since) in list(self.abandoned.items()):
+            if time.monotonic() - since > ABANDONED_KEEP_S:  # no answer will come
+                del self.abandoned[future]
+                if label in self.endpoints:
+                    self.endpoints[label].client.remove_pending_request(future)
         if plan.stats_due():
             self._write_stats()
         if plan.idle():
@@ -258,23 +268,43 @@ class TrainerWorker(Node):
             self.call.add_done_callback(self.on_answer)
 
     def on_answer(self, future) -> None:
-        if future is not self.call:
-            return  # an abandoned call
-        self.call = None
-        label = self.plan.request
-        resp = future.result()
-        payload = None
-        if resp is not None and resp.success:
-            try:
-                payload = decode_json("job", resp.message)
-            except WireError as exc:
-                self.get_logger().error(f"dropped a job from {label}: {exc}")
-        if self.plan.answered(payload) is None:
-            self._call_next()  # the next run of this round, at once
+        if future is self.call:
+            self.call = None
+            label = self.plan.request
+            if self.plan.answered(self._job(label, future)) is None:
+                self._call_next()  # the next run of this round, at once
+                return
+        elif future in self.abandoned:
+            label = self.abandoned.pop(future)[0]
+            payload = self._job(label, future)
+            if payload is None:
+                return
+            if self.plan.late_answer(label, payload) is None:
+                self._give_back(label, payload)
+                return
+            self.get_logger().info(f"took job {payload['job_id']} of {label}: a late answer")
+        else:
             return
         self.progress = {"update": 0, "eval_return": None}
         self._beat("training")  # claim the lease at once (other runs' managers answered too)
         self._maybe_start()
+
+    def _job(self, label: str, future) -> dict | None:
+        """Return the job a get_job answer carries, or None (refused, or malformed: logged)."""
+        resp = future.result()
+        if resp is None or not resp.success:
+            return None
+        try:
+            return decode_json("job", resp.message)
+        except WireError as exc:
+            self.get_logger().error(f"dropped a job from {label}: {exc}")
+            return None
+
+    def _give_back(self, label: str, payload: dict) -> None:
+        """Release a job this worker will not train (a late answer), so it waits for nobody."""
+        if label in self.endpoints:  # else its run is forgotten: its claim timeout frees it
+            self._beat("released", label, payload)
+            self.get_logger().info(f"gave job {payload['job_id']} of {label} back: a late answer")
 
     # ---- the lease ---------------------------------------------------------------------------
     def _maybe_start(self) -> None:
@@ -337,15 +367,17 @@ class TrainerWorker(Node):
         self.cancel.clear()
         self.outcome = None  # the next lease's heartbeats go out from its answer on
 
-    def _beat(self, state: str) -> None:
-        lease = self.plan.lease
-        if lease is None:
-            return
+    def _beat(self, state: str, label: str | None = None, payload: dict | None = None) -> None:
+        """Publish a heartbeat for the lease, or for the job ``payload`` of run ``label``."""
+        progress = {"update": 0, "eval_return": None}
+        if payload is None:
+            if self.plan.lease is None:
+                return
+            label, payload, progress = self.plan.lease.run, self.plan.lease.payload, self.progress
         beat = {"schema": "codesign_ros/heartbeat/2", "worker": self.name,
-                "job_id": lease.job_id, "state": state, "run_id": lease.run_id,
-                "lease_token": lease.token, **self.progress}
-        self.endpoints[lease.run].pub_progress.publish(
-            String(data=encode_json("heartbeat", beat)))
+                "job_id": payload["job_id"], "state": state, "run_id": payload["run_id"],
+                "lease_token": payload["lease_token"], **progress}
+        self.endpoints[label].pub_progress.publish(String(data=encode_json("heartbeat", beat)))
 
     def on_heartbeat(self) -> None:
         if self.plan.lease is not None and self.outcome is None:
