@@ -43,7 +43,8 @@ def rng():
 # `make test-fast` leaves out the tests that start node or other long-lived processes or build
 # the package (marked processes), that run whole co-designs (codesign) or learn (slow); the
 # first two are marked here by the fixtures they use, the rest by hand.
-_PROCESS_FIXTURES = {"system", "ros_here", "install", "finished_run"}
+_PROCESS_FIXTURES = {"system", "ros_here", "install", "finished_run",
+                     "chains"}  # chains: experiments/lineage.py's pool of processes
 _CODESIGN_FIXTURES = {"run_dir", "saved_run", "run_dirs", "summarized", "smoke_reference"}
 
 

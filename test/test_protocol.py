@@ -34,6 +34,7 @@ def test_the_check_reads_the_gain_at_the_count_not_the_best_before_it():
     assert learning_check(runs, candidates=(60,))["updates"] is None
 
 
+@pytest.mark.processes  # learning_compare trains each run in a process of its own
 def test_the_check_on_real_learning_benchmark_runs(tmp_path):
     learning_compare.main(["--tasks", "Walker-v0", "--variants", "mlp", "--seeds", "0,1",
                            "--random-bodies", "0", "--updates", "2", "--every", "1",
