@@ -409,8 +409,9 @@ class TrainerWorker(Node):
         if self.bridges is not None and (self.thread is None or not self.thread.is_alive()):
             self.bridges.destroy()
         s = self.plan.stats()
+        runs = len(s["run_ids"])
         self.get_logger().info(
-            f"served {s['jobs_served']} jobs from {len(s['run_ids'])} runs; busy "
+            f"served {s['jobs_served']} jobs from {runs} run{'' if runs == 1 else 's'}; busy "
             f"{s['busy_s']:.1f} s of {s['alive_s']:.1f} s ({100 * s['busy_fraction']:.0f}%)")
         self._write_stats()
 
