@@ -231,11 +231,14 @@ def test_a_pool_survives_a_killed_manager_a_killed_worker_and_a_run_that_ends(
 
 
 
-def test_a_job_answering_a_call_given_up_on_goes_back_at_once(system, smoke_reference, tmp_path):
+
+def test_a_job_answering_a_call_given_up_on_is_trained_or_given_back_at_once(
+        system, smoke_reference, tmp_path):
     # A manager frozen (SIGSTOP) while its worker asks it for a job: the worker gives the call
-    # up after 10 s and asks again. Thawed, the manager answers both calls, each with a job it
-    # holds for the worker until the claim timeout (600 s here: a job left waiting would hang
-    # the run). The worker trains one and gives the other back at once: nothing expires.
+    # up after 10 s and asks again at its next poll. Thawed, the manager answers the old call
+    # with a job it holds for the worker until the claim timeout (600 s here: a job left
+    # waiting would hang the run). The worker takes it if it asks no other call by then, and
+    # else gives it back at once (and trains its new call's job): nothing expires either way.
     out = tmp_path / "run"
     manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
                            f"output_dir:={out}", "rerun:=off", "claim_timeout_s:=600.0",
@@ -246,11 +249,16 @@ def test_a_job_answering_a_call_given_up_on_goes_back_at_once(system, smoke_refe
     manager.send_signal(signal.SIGSTOP)  # the worker's call after this job is not answered
     try:
         system.wait_log("w1", "gave up the call to /")
+        time.sleep(1.5)  # its next call (0.5 s polls) is likely out: the give-back is the path
     finally:
         manager.send_signal(signal.SIGCONT)
-    system.wait_log("w1", "back: a late answer")
+    system.wait_log("w1", ": a late answer")
     assert manager.wait(timeout=GUARD_S) == 0, system.log("manager")
+    log = system.log("w1")
+    back, took = log.count(" back: a late answer"), log.count(" of /: a late answer")
+    assert back + took == 1, log  # one call was given up: one late answer
     assert (out / "generations.jsonl").read_text() == \
         (smoke_reference / "generations.jsonl").read_text()
     status = json.loads((out / "status.json").read_text())
-    assert status["leases"] == {"expired": 0, "released": 1}, status
+    assert status["leases"] == {"expired": 0, "released": back}, status
+    print(f"\nthe late answer was {'given back' if back else 'taken'}")
