@@ -217,7 +217,7 @@ def summarize(out: Path, tasks, methods) -> tuple[dict, str]:
              "|---|---|---|---|---|---|---|---|"]
     for task in tasks:
         for name in methods:
-            rs = [r for r in recs if r["task"] == task and r["method"] == name]
+            rs = [r for r in recs if r["task"] == task and canonical(r["method"]) == name]
             if not rs:
                 continue
             n_gen = min(len(r["generations"]) for r in rs)

@@ -2,6 +2,7 @@
 
     python bench/learning_compare.py          # trains the parents (60 PPO updates each)
     python experiments/transfer.py [--tasks Walker-v0,Carrier-v1] [--children 3] [--jobs 2]
+    python experiments/transfer.py --summary-only       # the summary again from OUT/<task>.json
 
 Parents are the robots bench/learning_compare.py trained: for every task and controller variant,
 each body x seed it ran, with the weights of its best evaluation (what a co-design robot keeps
@@ -117,8 +118,20 @@ def main(argv=None) -> dict:
                     help="bench/learning_compare.py's runs folder")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "results" / "transfer"))
+    ap.add_argument("--summary-only", action="store_true",
+                    help="summarize OUT/<task>.json again (labels read under their current names)")
     args = ap.parse_args(argv)
     tasks, variants = args.tasks.split(","), check_variants(args.variants.split(","))
+    out = Path(args.out)
+    if args.summary_only:
+        results = [dict(r, variant=canonical(r["variant"])) for task in tasks
+                   if (out / f"{task}.json").exists()
+                   for r in json.loads((out / f"{task}.json").read_text())["parents"]]
+        if not results:
+            sys.exit(f"no results under {out}: run experiments/transfer.py first")
+        summary, md = summarize(results, tasks, variants)
+        write_summary(out, summary, md)
+        return summary
     units = []
     for path in sorted(Path(args.parents).glob("*/*/*.json")):
         meta = json.loads(path.read_text())
@@ -136,7 +149,6 @@ def main(argv=None) -> dict:
             print(f"[{len(results)}/{len(units)} {time.perf_counter() - start:.0f}s] {r['task']} "
                   f"{r['variant']} parent {r['parent_body']} seed {r['parent_seed']} "
                   f"(fitness {r['parent_fitness']:.2f}): {js}", flush=True)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for task in tasks:
         rows = [r for r in results if r["task"] == task]

@@ -97,3 +97,17 @@ def test_a_chain_resumes_and_retrains_a_missing_parent_to_its_record(chains):
 def test_an_unknown_method_is_one_line():
     with pytest.raises(SystemExit):
         _lineage().main(["--methods", "mlp,nope"])
+
+
+def test_the_summary_reads_a_chain_recorded_under_an_old_label(chains, tmp_path):
+    lineage, out, _, summary = chains
+    # a chain as files written before gat-moments had its name carry it (variants.LEGACY_NAMES)
+    rec = dict(_chain(out, "gat-local/rows"), method="gat-local/rows+node-norm+moments")
+    where = tmp_path / "Walker-v0" / "random0-seed3"
+    where.mkdir(parents=True)
+    (where / "gat-local_rows+node-norm+moments.json").write_text(json.dumps(rec))
+    again = lineage.main(["--summary-only", "--tasks", "Walker-v0", "--methods", "gat-moments",
+                          "--out", str(tmp_path)])
+    assert again["tasks"]["Walker-v0"]["gat-moments"] == \
+        summary["tasks"]["Walker-v0"]["gat-local/rows"]
+    assert (tmp_path / "summary.md").read_text().count("| Walker-v0 | gat-moments |") == 3
