@@ -26,6 +26,7 @@ folder (``lease.key``); it never crosses the wire.
 """
 from __future__ import annotations
 
+import enum
 import hashlib
 import hmac
 import json
@@ -38,6 +39,15 @@ from pathlib import Path
 from .fsutil import atomic_write_bytes, atomic_write_json
 
 RUN_FILE, KEY_FILE = "run.json", "lease.key"
+
+
+class Completion(enum.StrEnum):
+    """What a result does to its job (``LeaseBook.complete``)."""
+
+    ACCEPTED = "accepted"    # the job's first result: it counts
+    FORGED = "forged"        # its token was never handed out for this job by this run
+    DUPLICATE = "duplicate"  # the job already has its result
+    UNKNOWN = "unknown"      # the job is neither leased nor queued
 
 
 class LeaseKey:
@@ -222,24 +232,23 @@ class LeaseBook:
         self._queued.add(job_id)
         return True
 
-    def complete(self, job_id: str, token: str) -> str:
-        """Return 'accepted' for a job's first result to arrive, else why it is not.
+    def complete(self, job_id: str, token: str) -> Completion:
+        """Return ACCEPTED for a job's first result to arrive, else why it does not count.
 
-        'forged' (the token was never handed out for this job by this run), 'duplicate' or
-        'unknown'. A late result of an expired lease still counts, once.
+        A late result of an expired lease still counts, once.
         """
         if not self.key.verify(job_id, token):
-            return "forged"
+            return Completion.FORGED
         if job_id in self.done:
-            return "duplicate"
+            return Completion.DUPLICATE
         if job_id not in self.leases and job_id not in self._queued:
-            return "unknown"
+            return Completion.UNKNOWN
         if job_id in self.leases:
             self._drop(job_id)
         if job_id in self._queued:
             self._dequeue(job_id)
         self.done.add(job_id)
-        return "accepted"
+        return Completion.ACCEPTED
 
     def expire(self) -> list[Lease]:
         now = self.clock()

@@ -32,6 +32,7 @@ Bounds a pool relies on (test_worker_plan.py checks each):
 """
 from __future__ import annotations
 
+import enum
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -44,6 +45,17 @@ STATS_PERIOD_S = 5.0
 # a status heard this soon after the answer may have been published before it (status and
 # answer travel apart): it does not count against the lease
 SETTLE_S = 2.0
+
+
+class LeaseOutcome(enum.StrEnum):
+    """How a worker's lease ended (``WorkerPlan.end``; its stats count each)."""
+
+    RESULT = "result"      # trained, and its result sent
+    RELEASED = "released"  # given back untrained: its inherited weights never came, or the
+                           # worker is stopping
+    FAILED = "failed"      # training raised: given back, and asking pauses retry_after_s
+    DROPPED = "dropped"    # the job could not be read: given back untrained
+    LOST = "lost"          # its run's status names another holder: training stopped
 
 
 @dataclass
@@ -282,11 +294,10 @@ class WorkerPlan:
         return (self.lease is not None and not self.lease.training
                 and self.clock() - self.lease.since > self.weights_timeout)
 
-    def end(self, outcome: str, at: float | None = None) -> dict | None:
+    def end(self, outcome: LeaseOutcome, at: float | None = None) -> dict | None:
         """End the lease, and count its busy time (to ``at``, the plan's clock, if given).
 
-        ``outcome``: result, released, failed, dropped or lost. 'failed' pauses asking for
-        ``retry_after_s``.
+        FAILED pauses asking for ``retry_after_s``.
         """
         lease, self.lease = self.lease, None
         if lease is None:
@@ -298,7 +309,7 @@ class WorkerPlan:
                  "end": round(lease.wall + busy, 3), "busy_s": round(busy, 3)}
         self.jobs.append(entry)
         self.stats_at = float("-inf")  # written at the next poll: a kill loses no ended job
-        if outcome == "failed":
+        if outcome is LeaseOutcome.FAILED:
             self.failed_at = end
         return entry
 
@@ -310,7 +321,7 @@ class WorkerPlan:
         if self.lease is not None:
             busy += now - self.lease.since
         alive = now - self.started
-        served = [j for j in jobs if j["outcome"] == "result"]
+        served = [j for j in jobs if j["outcome"] == LeaseOutcome.RESULT]
         return {"schema": "codesign_ros/worker_stats/1", "worker": self.name,
                 "runs": list(self.labels), "jobs_served": len(served),
                 "jobs_by_run": dict(sorted(Counter(j["run"] for j in served).items())),

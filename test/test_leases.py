@@ -3,7 +3,7 @@ import stat
 
 import pytest
 
-from codesign_ros.leases import LeaseBook, LeaseKey, nonce
+from codesign_ros.leases import Completion, LeaseBook, LeaseKey, nonce
 
 
 class Clock:
@@ -99,7 +99,7 @@ def test_the_first_claim_to_arrive_holds_the_lease_and_the_status_names_it():
     assert not book.heartbeat("a", fresh, "w2")
     assert book.leases["a"].worker == "w1" and book.holders() == {"a": nonce(slow)}
     assert not book.release("a", fresh)  # w2 holds nothing to give back
-    assert book.complete("a", slow) == "accepted" and book.holders() == {}
+    assert book.complete("a", slow) is Completion.ACCEPTED and book.holders() == {}
     # a claimed lease is never taken over, not even by an earlier token of the job
     book.add("b")
     old = book.lease("w1").token
@@ -120,9 +120,9 @@ def test_results_count_once_even_after_a_re_lease():
     book.expire()
     second = book.lease("w2")
     assert second.job_id == "a"  # w1 presumed dead
-    assert book.complete("a", first.token) == "accepted"  # w1 was only slow: its result counts
-    assert book.complete("a", second.token) == "duplicate"  # w2's copy does not
-    assert book.complete("zzz", first.token) == "forged"  # a's token is not zzz's
+    assert book.complete("a", first.token) is Completion.ACCEPTED  # w1 was only slow: it counts
+    assert book.complete("a", second.token) is Completion.DUPLICATE  # w2's copy does not
+    assert book.complete("zzz", first.token) is Completion.FORGED  # a's token is not zzz's
     assert book.idle
 
 
@@ -135,7 +135,7 @@ def test_tokens_not_handed_out_by_this_run_are_refused():
     for bad in (stranger, f"{nonce}.{'0' * 32}", "", "no-dot", None, lease.token + "x"):
         assert not book.heartbeat("a", bad, "mallory")
         assert not book.release("a", bad)
-        assert book.complete("a", bad) == "forged"
+        assert book.complete("a", bad) is Completion.FORGED
     assert book.leases["a"].token == lease.token
 
 
@@ -152,7 +152,7 @@ def test_a_restarted_manager_recognises_its_leases_and_a_heartbeat_reclaims_the_
     assert after.heartbeat("a", lease.token, "w1")
     assert "a" in after.leases and after.queue == ["b"]
     assert after.lease("w2").job_id == "b"   # a is not leased twice
-    assert after.complete("a", lease.token) == "accepted"
+    assert after.complete("a", lease.token) is Completion.ACCEPTED
 
 
 def test_the_run_identity_is_made_once_and_its_secret_is_private(tmp_path):

@@ -2,7 +2,7 @@
 import pytest
 
 from codesign_ros.leases import LeaseKey, nonce
-from codesign_ros.pool import REQUEST_TIMEOUT_S, SETTLE_S, STATUS_FRESH_S, WorkerPlan
+from codesign_ros.pool import REQUEST_TIMEOUT_S, SETTLE_S, STATUS_FRESH_S, LeaseOutcome, WorkerPlan
 
 
 class Clock:
@@ -48,7 +48,7 @@ def test_a_pool_asks_the_run_with_most_queued_first_and_ties_round_robin():
     assert plan.next_call() == "/b" and plan.answered(None) is None  # refused: the next
     assert plan.next_call(ready=lambda label: label != "/a") == "/c"  # /a's service not ready
     assert plan.answered(job()) is not None and plan.round == []
-    plan.end("result")
+    plan.end(LeaseOutcome.RESULT)
     # /c served last: among the equal ones, the one after it goes first
     plan.hear("/b", status(1))
     assert round_of(plan) == ["/a", "/b", "/c"]
@@ -120,7 +120,7 @@ def test_a_job_answering_a_call_given_up_on_is_taken_only_by_an_idle_worker():
     lease = plan.answered(job("0-2"))
     assert lease.run == "/b"
     assert plan.late_answer("/a", job("0-3")) is None and plan.lease is lease  # busy
-    plan.end("result")
+    plan.end(LeaseOutcome.RESULT)
     assert plan.late_answer("/gone", job("0-4")) is None  # a run not served
     late = plan.late_answer("/a", job("0-5"))  # idle: taken, as an answer is
     assert late.run == "/a" and late.job_id == "0-5" and plan.lease is late
@@ -149,7 +149,7 @@ def test_the_lease_is_lost_only_when_its_runs_status_names_another_holder():
     assert plan.lost() is None
     plan.hear("/a", status(0, holders={"0-1": other}))
     assert "another holder of job 0-1" in plan.lost()
-    assert plan.end("lost")["outcome"] == "lost" and plan.lease is None and plan.idle()
+    assert plan.end(LeaseOutcome.LOST)["outcome"] == "lost" and plan.lease is None and plan.idle()
 
 
 def test_busy_time_is_counted_per_lease_and_a_failure_pauses_asking():
@@ -161,7 +161,7 @@ def test_busy_time_is_counted_per_lease_and_a_failure_pauses_asking():
     plan.next_call()
     plan.answered(job("0-1"))
     clock.t += 30.0
-    assert plan.end("result", at=clock.t - 2.0) == {
+    assert plan.end(LeaseOutcome.RESULT, at=clock.t - 2.0) == {
         "run": "/a", "run_id": KEY.run_id, "job_id": "0-1", "outcome": "result",
         "start": 5000.0, "end": 5028.0, "busy_s": 28.0}
     plan.hear("/a", status(1))
@@ -169,7 +169,7 @@ def test_busy_time_is_counted_per_lease_and_a_failure_pauses_asking():
     assert plan.next_call() == "/a"
     assert plan.answered(job("0-2")).job_id == "0-2"
     clock.t += 10.0
-    plan.end("failed")
+    plan.end(LeaseOutcome.FAILED)
     assert not plan.idle()
     clock.t += 5.0
     assert plan.idle()
@@ -192,7 +192,7 @@ def test_the_stats_are_due_at_start_after_each_lease_and_every_period():
     plan.start_round()
     plan.next_call()
     plan.answered(job())
-    plan.end("result")
+    plan.end(LeaseOutcome.RESULT)
     assert plan.stats_due() and not plan.stats_due()  # the ended job, at the next poll
 
 

@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 
 from ..evolution import Job, train_job
 from ..fsutil import atomic_write_json
-from ..pool import WorkerPlan
+from ..pool import LeaseOutcome, WorkerPlan
 from ..ppo import TrainingCancelled
 from ..wire import DEFAULT_MAX_BLOB, WireError, check_blob, decode_json, encode_json
 from .common import (
@@ -147,7 +147,7 @@ class TrainerWorker(Node):
         self.thread: threading.Thread | None = None
         self.cancel = threading.Event()
         self.stopping = threading.Event()
-        self.outcome: tuple[str, float] | None = None
+        self.outcome: tuple[LeaseOutcome, float] | None = None
         self.progress = {"update": 0, "eval_return": None}
         bridges = [b.strip() for b in str(p["simulator_bridges"]).split(",") if b.strip()]
         self.bridges = None
@@ -230,7 +230,7 @@ class TrainerWorker(Node):
         plan = self.plan
         if self.thread is not None and not self.thread.is_alive():
             self.thread = None
-            outcome, at = self.outcome or ("failed", time.monotonic())
+            outcome, at = self.outcome or (LeaseOutcome.FAILED, time.monotonic())
             self._end(outcome, at)
         why = None if self.cancel.is_set() else plan.lost()
         if why is not None:
@@ -239,7 +239,7 @@ class TrainerWorker(Node):
             if self.thread is not None:
                 self.cancel.set()  # the thread ends; a later poll counts it as lost
             else:
-                self._end("lost")
+                self._end(LeaseOutcome.LOST)
         elif plan.lease is not None and self.thread is None:
             self._maybe_start()
         if plan.call_overdue():
@@ -316,14 +316,14 @@ class TrainerWorker(Node):
                 if self.plan.weights_overdue():
                     self.get_logger().error(f"no weights for job {lease.job_id}; giving it back")
                     self._beat("released")
-                    self._end("released")
+                    self._end(LeaseOutcome.RELEASED)
                 return
         try:
             job = Job.from_json(lease.payload, blob)
         except (TypeError, ValueError) as exc:
             self.get_logger().error(f"dropped job {lease.job_id}: {exc}")
             self._beat("released")
-            self._end("dropped")
+            self._end(LeaseOutcome.DROPPED)
             return
         where = f" in {lease.run}" if self.pool else ""
         self.get_logger().info(f"training robot {job.robot_id} (job {job.job_id}) of run "
@@ -351,17 +351,18 @@ class TrainerWorker(Node):
             msg = UInt8MultiArray()
             msg.data = res.to_blob(job.method)
             pub_result.publish(msg)
-            self.outcome = ("result", time.monotonic())
+            self.outcome = (LeaseOutcome.RESULT, time.monotonic())
             self.get_logger().info(f"robot {job.robot_id}: fitness {res.fitness:.3f} sent")
         except TrainingCancelled:
-            self.outcome = ("lost", time.monotonic())  # or stopping: close() gives it back
+            # cancelled: lost, or the worker is stopping (close() gives it back)
+            self.outcome = (LeaseOutcome.LOST, time.monotonic())
         except Exception as exc:  # noqa: BLE001 - a failed job must not kill the worker
             self.get_logger().error(f"job {job.job_id} failed: {exc}; giving it back")
-            self.outcome = ("failed", time.monotonic())
+            self.outcome = (LeaseOutcome.FAILED, time.monotonic())
 
-    def _end(self, outcome: str, at: float | None = None) -> None:
+    def _end(self, outcome: LeaseOutcome, at: float | None = None) -> None:
         """End the lease (its training thread, if any, has ended)."""
-        if outcome == "failed":
+        if outcome is LeaseOutcome.FAILED:
             self._beat("released")
         self.plan.end(outcome, at)
         self.cancel.clear()
@@ -400,11 +401,11 @@ class TrainerWorker(Node):
             self.thread.join(timeout=30)
         lease = self.plan.lease
         if lease is not None:
-            if self.outcome is not None and self.outcome[0] == "result":
-                self._end("result", self.outcome[1])
+            if self.outcome is not None and self.outcome[0] is LeaseOutcome.RESULT:
+                self._end(LeaseOutcome.RESULT, self.outcome[1])
             else:
                 self._beat("released")
-                self._end("released")
+                self._end(LeaseOutcome.RELEASED)
                 self.get_logger().info(f"gave job {lease.job_id} back")
         if self.bridges is not None and (self.thread is None or not self.thread.is_alive()):
             self.bridges.destroy()
