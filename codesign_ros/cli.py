@@ -1,7 +1,7 @@
 """Command line.
 
 python -m codesign_ros run --task T --method M --config C --out DIR [--rerun MODE]
-python -m codesign_ros evaluate WEIGHTS.safetensors... [--task T] [--seed S] [--rerun MODE]
+python -m codesign_ros evaluate WEIGHTS.safetensors... [--task T] [--seed S] [--rerun M] [--check]
 python -m codesign_ros plot RUN_DIR... --out FIG [--gallery GALLERY]
 python -m codesign_ros filmstrip WEIGHTS.safetensors --out FILE.png [--gif FILE.gif] [--frames N]
 python -m codesign_ros replay FILE.mcap [--rate R] [--loop] [--start S] [--rerun] ...
@@ -40,12 +40,17 @@ def _run(args) -> int:
 
 
 def _evaluate(args) -> int:
-    for path in args.weights:
-        _evaluate_one(path, args)
-    return 0
+    same = sum(_evaluate_one(path, args) for path in args.weights)
+    if not args.check:
+        return 0
+    n = len(args.weights)
+    print(f"{same} of {n} replay{'s' if n == 1 else ''} to {'its' if n == 1 else 'their'} "
+          "recorded fitness", flush=True)
+    return 0 if same == n else 1
 
 
-def _evaluate_one(path: str, args) -> None:
+def _evaluate_one(path: str, args) -> bool:
+    """Play one file's episode and print its return; whether it is the recorded fitness."""
     from .filmstrip import FilmstripError, load
     from .ppo import evaluate_policy
     try:   # the file and the settings of its evaluation episode, checked (filmstrip.load)
@@ -67,6 +72,7 @@ def _evaluate_one(path: str, args) -> None:
         with RunViz(rrd.parent, args.rerun, args.rerun_url, rrd=rrd) as viz:
             viz.log_rollout(model, name=Path(path).stem, seed=seed, action_mode=action_mode)
         print(f"rerun: wrote {rrd}", flush=True)
+    return replay.recorded == ret
 
 
 def _plot(args) -> int:
@@ -154,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "starts a viewer, connect streams to --rerun-url")
     ev.add_argument("--rerun-file", help="the .rrd written for a single WEIGHTS (default: "
                                          "each WEIGHTS with .rrd)")
+    ev.add_argument("--check", action="store_true",
+                    help="end with how many replay to their recorded fitness, and exit 1 unless "
+                         "all do (a file with no recorded fitness for this episode does not)")
     ev.set_defaults(func=_evaluate)
     plot = sub.add_parser("plot", help="figures of run folders: best fitness per generation "
                                        "(mean +- std per method) and a gallery of best bodies")

@@ -81,6 +81,24 @@ def test_evaluate_replays_the_recorded_fitness_of_every_saved_robot(finished_run
     assert "DIFFERENT" not in printed
 
 
+def test_evaluate_check_counts_the_robots_that_replay_and_fails_otherwise(finished_run, tmp_path):
+    from codesign_ros import weights
+    best = finished_run / "best.safetensors"
+    meta = weights.read_metadata(best.read_bytes())
+    wrong = tmp_path / "wrong.safetensors"   # the same robot, a recorded fitness it did not earn
+    weights.save(weights.load(best), wrong, dict(meta, fitness=repr(float(meta["fitness"]) + 1)))
+    done = subprocess.run([sys.executable, "-m", "codesign_ros", "evaluate", "--check",
+                           str(best), str(wrong)], capture_output=True, text=True, timeout=300,
+                          cwd=ROOT)
+    lines = done.stdout.splitlines()
+    assert done.returncode == 1, done.stderr[-3000:]
+    said = {line.split(": return")[0]: line for line in lines if ": return" in line}
+    assert "the same" in said[str(best)] and "DIFFERENT" in said[str(wrong)]
+    assert lines[-1] == "1 of 2 replay to their recorded fitness"
+    alone = _python("-m", "codesign_ros", "evaluate", "--check", str(best))   # exit 0
+    assert alone.splitlines()[-1] == "1 of 1 replays to its recorded fitness"
+
+
 def test_evaluate_explains_a_missing_or_broken_file(tmp_path):
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not a safetensors file")
