@@ -235,24 +235,34 @@ def test_a_pool_survives_a_killed_manager_a_killed_worker_and_a_run_that_ends(
 def test_a_job_answering_a_call_given_up_on_is_trained_or_given_back_at_once(
         system, smoke_reference, tmp_path):
     # A manager frozen (SIGSTOP) while its worker asks it for a job: the worker gives the call
-    # up after 10 s and asks again at its next poll. Thawed, the manager answers the old call
-    # with a job it holds for the worker until the claim timeout (600 s here: a job left
-    # waiting would hang the run). The worker takes it if it asks no other call by then, and
-    # else gives it back at once (and trains its new call's job): nothing expires either way.
+    # up after 10 s and asks again at once. Thawed, the manager answers the old call with a job
+    # it holds for the worker until the claim timeout (600 s here: a job left waiting would
+    # hang the run). The worker takes it if it asks no other call by then, and else gives it
+    # back at once (and trains its new call's job): nothing expires either way.
+    # The freeze must stay under DDS's participant lease (Fast DDS: 20 s): a participant
+    # silent for longer is dropped by the others, with what they had sent it. So it starts at
+    # robot 1, the worker's first robot after its warm-up (robot 0 took 9 s under load, where
+    # robot 1 took 3), and lasts robot 1's training, the 10 s and half a second.
     out = tmp_path / "run"
     manager = system.start("manager", "evolution_manager", f"config:={SMOKE}",
                            f"output_dir:={out}", "rerun:=off", "claim_timeout_s:=600.0",
                            "lease_timeout_s:=600.0")
     system.wait_log("manager", "waiting for trainer workers")
     system.start("w1", "trainer_worker", "worker_name:=w1")
-    system.wait_log("w1", "training robot 0 ")
+    system.wait_log("w1", "training robot 1 ")
     manager.send_signal(signal.SIGSTOP)  # the worker's call after this job is not answered
+    frozen = time.monotonic()
     try:
         system.wait_log("w1", "gave up the call to /")
-        time.sleep(1.5)  # its next call (0.5 s polls) is likely out: the give-back is the path
+        time.sleep(0.5)   # the worker asks again in the poll that gave the call up
     finally:
         manager.send_signal(signal.SIGCONT)
-    system.wait_log("w1", ": a late answer")
+        frozen = time.monotonic() - frozen
+    try:
+        system.wait_log("w1", ": a late answer")
+    except RuntimeError as exc:
+        pytest.fail(f"no late answer after a freeze of {frozen:.1f} s (a participant silent "
+                    f"past Fast DDS's 20 s lease is dropped, with what was sent to it): {exc}")
     assert manager.wait(timeout=GUARD_S) == 0, system.log("manager")
     log = system.log("w1")
     back, took = log.count(" back: a late answer"), log.count(" of /: a late answer")
@@ -261,4 +271,5 @@ def test_a_job_answering_a_call_given_up_on_is_trained_or_given_back_at_once(
         (smoke_reference / "generations.jsonl").read_text()
     status = json.loads((out / "status.json").read_text())
     assert status["leases"] == {"expired": 0, "released": back}, status
-    print(f"\nthe late answer was {'given back' if back else 'taken'}")
+    print(f"\nthe late answer was {'given back' if back else 'taken'} (the manager frozen "
+          f"{frozen:.1f} s)")
