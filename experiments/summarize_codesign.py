@@ -47,6 +47,8 @@ from codesign_ros.variants import canonical, method_of_config
 # The paper's best fitness after 500 robots per run, mean of 3 runs (from its Thrower-v0 table).
 PAPER = {"Thrower-v0": {"gat-local": 6.258, "gat-global": 6.079, "mlp-transfer": 3.268,
                         "mlp": 3.353}}
+# the two MLP baselines every GAT is read against (EvoGym's, and Harada & Iba's transfer)
+BASELINES = ("mlp", "mlp-transfer")
 # best.safetensors: the best robot's weights (about 100 kB), so that it replays to its fitness
 SMALL_FILES = ("config.json", "generations.jsonl", "best.json", "driver.json", "best.safetensors")
 COLUMNS = ("id", "parent", "born", "body", "fitness", "initial_return", "fresh_initial_return",
@@ -206,6 +208,30 @@ def _groups(runs: list[dict]):
         yield task, method, [r for r in runs if (r["task"], r["method"]) == (task, method)]
 
 
+def paired(group: list[dict], value: dict, base: str, key: str = "final_best") -> dict | None:
+    """Return the paired difference of ``group``'s runs to method ``base`` on the same seeds.
+
+    ``value``: {(method, seed): the compared number}; ``group``: one method's runs (dicts with
+    method, seed and ``key``). {mean, low, high, n} of the per-seed differences (a 95%
+    t-interval; nan bounds for one seed), or None for ``base`` itself or no shared seed.
+    """
+    diffs = [r[key] - value[(base, r["seed"])] for r in group
+             if r["method"] != base and (base, r["seed"]) in value]
+    if not diffs:
+        return None
+    m, lo, hi = interval95(diffs)
+    return {"mean": m, "low": lo, "high": hi, "n": len(diffs)}
+
+
+def _diff(d: dict | None, fmt: str = "+.3f") -> str:
+    """Format a paired difference: mean [low, high], or one seed's difference."""
+    if d is None:
+        return "—"
+    if d["n"] < 2:
+        return f"{d['mean']:{fmt}} (1 seed)"
+    return f"{d['mean']:{fmt}} [{d['low']:{fmt}}, {d['high']:{fmt}}]"
+
+
 def tables(runs: list[dict]) -> tuple[str, dict]:
     fin, jump, comp = [], [], []
     for task, method, group in _groups(runs):
@@ -214,17 +240,18 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                   f"{g['steps_per_update']} steps")
         finals = [r["final_best"] for r in group]
         paper = PAPER.get(task, {}).get(method)
-        mlp = {r["seed"]: r["final_best"] for r in runs
-               if (r["task"], r["method"]) == (task, "mlp")}
-        diffs = [r["final_best"] - mlp[r["seed"]] for r in group if r["seed"] in mlp]
-        minus_mlp = None
-        if method != "mlp" and diffs:
-            m, lo, hi = interval95(diffs)
-            minus_mlp = {"mean": m, "low": lo, "high": hi, "n": len(diffs)}
+        finals_of = {(r["method"], r["seed"]): r["final_best"] for r in runs
+                     if r["task"] == task}
+        minus_mlp = paired(group, finals_of, "mlp")
+        # the paper's claim is its GATs above both MLP baselines; ours too is read against
+        # the stronger one, Harada & Iba's transfer
+        minus_transfer = None if method in BASELINES else \
+            paired(group, finals_of, "mlp-transfer")
         fin.append({"task": task, "method": method, "seeds": sorted(r["seed"] for r in group),
                     "final_best_mean": float(np.mean(finals)),
                     "final_best_std": float(np.std(finals, ddof=1)) if len(finals) > 1
                     else None, "final_best": finals, "minus_mlp": minus_mlp,
+                    "minus_transfer": minus_transfer,
                     "paper": paper, "budget": budget,
                     "best_by_env_steps": [[int(np.mean(col)) for col in
                                            zip(*[r["env_steps_per_generation"] for r in group])],
@@ -259,18 +286,17 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                      "sim_steps_per_s_per_worker": sim / worker_s,
                      "sim_steps_per_s_system": timed_sim / sum(walls) if walls else None})
     md = ["### Final best fitness (mean ± sample std over seeds)", "",
-          "Minus mlp: the difference to `mlp`'s final best on the same seed, mean and 95% "
-          "t-interval over the seeds (with 2-3 seeds the interval is wide).", "",
-          "| task | method | seeds | final best | minus mlp (95% interval) | paper (500 robots) "
-          "| budget here |", "|---|---|---|---|---|---|---|"]
+          "Minus mlp, minus mlp-transfer: the difference to that baseline's final best on the "
+          "same seed, mean and 95% t-interval over the seeds (with 2-3 seeds the interval is "
+          "wide); minus mlp-transfer for the GATs.", "",
+          "| task | method | seeds | final best | minus mlp (95% interval) | minus mlp-transfer "
+          "(95% interval) | paper (500 robots) | budget here |",
+          "|---|---|---|---|---|---|---|---|"]
     for f in fin:
         paper = "—" if f["paper"] is None else f"{f['paper']:.3f}"
-        d = f["minus_mlp"]
-        diff = "—" if d is None else (f"{d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
-                                      if d["n"] > 1 else f"{d['mean']:+.3f} (1 seed)")
         md.append(f"| {f['task']} | {f['method']} | {len(f['seeds'])} | "
-                  f"{_ms(f['final_best'])} | {diff} | {paper} | "
-                  f"{f['budget']} |")
+                  f"{_ms(f['final_best'])} | {_diff(f['minus_mlp'])} | "
+                  f"{_diff(f['minus_transfer'])} | {paper} | {f['budget']} |")
     md += ["", "### Jump-start in the co-design runs (mean ± sample std over robots)", "",
            "Children: initial = the return of the policy a child starts from (inherited, or "
            "fresh for mlp); fresh = the fresh policy the same job would have started from on "
@@ -299,19 +325,33 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                   f"{_ms(c['run_wall_s'], '.0f')}{note} | {_ms(c['robots_per_hour'], '.0f')} | "
                   f"{c['env_steps_per_s_per_worker']:.0f} | "
                   f"{c['sim_steps_per_s_per_worker']:.0f} | {system} |")
-    equal = equal_compute(runs)
+    cut = equal_compute(runs)
+    at = {}   # per task, {(method, seed): best at the budget}
+    for e in cut:
+        at.setdefault(e["task"], {}).update(
+            {(e["method"], k): b for k, b in zip(e["seeds"], e["best_at_budget"])})
+    equal = []   # the cut, with the paired differences at the budget
+    for e in cut:
+        mine = [{"method": e["method"], "seed": k, "at": b}
+                for k, b in zip(e["seeds"], e["best_at_budget"])]
+        equal.append({**e, "minus_mlp": paired(mine, at[e["task"]], "mlp", key="at"),
+                      "minus_transfer": None if e["method"] in BASELINES else
+                      paired(mine, at[e["task"]], "mlp-transfer", key="at")})
     md += ["", "### At equal compute", "",
            "A robot's cost is its training's core-seconds (robots.csv cpu_s; runs that predate "
            "it: the robot's wall time on its worker, marked *). Budget: the whole-run cost of "
            "the cheapest method (least on average) on the same seed; best at budget: the best "
-           "fitness of the robots a run trained within it (codesign_ros/protocol.py).", "",
+           "fitness of the robots a run trained within it (codesign_ros/protocol.py); the "
+           "differences are paired per seed, at the budget, as in the table above.", "",
            "| task | method | run cost (core-h, mean) | budget (core-h, mean) | best at budget | "
-           "final best |", "|---|---|---|---|---|---|"]
+           "at budget: minus mlp (95%) | at budget: minus mlp-transfer (95%) | final best |",
+           "|---|---|---|---|---|---|---|---|"]
     for e in equal:
         mark = "*" if e["legacy_cost"] else ""
         md.append(f"| {e['task']} | {e['method']} | {e['run_core_s'] / 3600:.2f}{mark} | "
                   f"{e['budget_core_s'] / 3600:.2f} ({e['cheapest']}) | "
-                  f"{_ms(e['best_at_budget'])} | {_ms(e['final_best'])} |")
+                  f"{_ms(e['best_at_budget'])} | {_diff(e['minus_mlp'])} | "
+                  f"{_diff(e['minus_transfer'])} | {_ms(e['final_best'])} |")
     return "\n".join(md) + "\n", {"final": fin, "jump_start": jump, "compute": comp,
                                    "equal_compute": equal}
 

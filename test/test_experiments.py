@@ -27,7 +27,7 @@ def _module(name: str):
 def summarized(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("codesign")
     runs = []
-    for method in ("mlp", "gat-local"):
+    for method in ("mlp", "mlp-transfer", "gat-local"):
         runs.append(tmp / "runs" / method)
         run_codesign(load_config(ROOT / "config" / "smoke.yaml", task="Thrower-v0",
                                  method=method, seed=3), runs[-1])
@@ -65,13 +65,48 @@ def test_summary_tables_and_exported_run_folders(summarized):
     assert "| Thrower-v0 | gat-local | 1 |" in md and "6.258" in md
 
 
+def test_the_gats_are_read_against_both_mlp_baselines(summarized):
+    # the paper's claim is its GATs above both MLP baselines: each GAT's paired difference to
+    # mlp-transfer on the same seed, at equal robots and at equal compute
+    data = json.loads((summarized / "summary.json").read_text())
+    by = {f["method"]: f for f in data["final"]}
+    gat, transfer = by["gat-local"], by["mlp-transfer"]
+    assert gat["minus_transfer"]["n"] == 1
+    assert gat["minus_transfer"]["mean"] == gat["final_best"][0] - transfer["final_best"][0]
+    assert transfer["minus_transfer"] is None and by["mlp"]["minus_transfer"] is None
+    cut = {e["method"]: e for e in data["equal_compute"]}
+    assert cut["gat-local"]["minus_transfer"]["mean"] == \
+        cut["gat-local"]["best_at_budget"][0] - cut["mlp-transfer"]["best_at_budget"][0]
+    assert cut["mlp-transfer"]["minus_mlp"]["mean"] == \
+        cut["mlp-transfer"]["best_at_budget"][0] - cut["mlp"]["best_at_budget"][0]
+    md = (summarized / "summary.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| Thrower-v0 | gat-local | 1"))
+    assert f"{gat['minus_transfer']['mean']:+.3f} (1 seed)" in row
+
+
+def test_a_paired_difference_is_the_t_interval_of_the_per_seed_differences():
+    summarize = _module("summarize_codesign")
+    value = {("mlp-transfer", 0): 1.0, ("mlp-transfer", 1): 2.0, ("mlp-transfer", 2): 3.0,
+             ("mlp-transfer", 7): 9.0}
+    group = [{"method": "gat-moments", "seed": k, "final_best": v}
+             for k, v in ((0, 2.0), (1, 2.5), (2, 6.0), (5, 1.0))]   # seed 5: no pair
+    d = summarize.paired(group, value, "mlp-transfer")
+    # differences 1.0, 0.5, 3.0: mean 1.5, sample std 1.3229; t(0.975, 2 dof) = 4.3027
+    half = 4.3027 * 1.3229 / 3 ** 0.5
+    assert d["n"] == 3 and d["mean"] == pytest.approx(1.5)
+    assert (d["low"], d["high"]) == pytest.approx((1.5 - half, 1.5 + half), abs=1e-3)
+    assert summarize.paired(group, value, "mlp") is None
+    assert summarize.paired([{"method": "mlp-transfer", "seed": 0, "final_best": 1.0}], value,
+                            "mlp-transfer") is None
+
+
 def test_an_exported_folder_summarizes_as_its_run(summarized, tmp_path):
     # experiments/codesign.py exports each run as it finishes and the tables are made again
     # from the exported folders alone (robots.csv, no robots/): the same numbers
     again = tmp_path / "again"
-    _module("summarize_codesign").main([str(summarized / "Thrower-v0" / "mlp-seed3"),
-                                        str(summarized / "Thrower-v0" / "gat-local-seed3"),
-                                        "--out", str(again)])
+    folders = [summarized / "Thrower-v0" / f"{m}-seed3"
+               for m in ("mlp", "mlp-transfer", "gat-local")]
+    _module("summarize_codesign").main([*map(str, folders), "--out", str(again)])
     first = json.loads((summarized / "summary.json").read_text())
     second = json.loads((again / "summary.json").read_text())
     assert second["final"] == first["final"]

@@ -78,4 +78,10 @@ def test_equal_compute_on_two_smoke_runs(tmp_path):
     # the cheapest run spends its whole run within the budget: its best there is its final best
     assert table[cheapest]["best_at_budget"] == table[cheapest]["final_best"]
     md, data = summarize_codesign.tables(runs)
-    assert "### At equal compute" in md and data["equal_compute"] == equal_compute(runs)
+    assert "### At equal compute" in md
+    # the summary's cut is protocol's, with the paired differences at the budget beside it
+    assert [{k: v for k, v in e.items() if not k.startswith("minus_")}
+            for e in data["equal_compute"]] == equal_compute(runs)
+    by = {e["method"]: e for e in data["equal_compute"]}
+    assert by["gat-local"]["minus_mlp"]["mean"] == \
+        by["gat-local"]["best_at_budget"][0] - by["mlp"]["best_at_budget"][0]
