@@ -46,14 +46,14 @@ def interval95(values) -> Interval:
     return Interval(m, float(m - half), float(m + half))
 
 
-def paired_interval95(a: dict, b: dict) -> tuple[Interval, int] | None:
+def paired_interval95(a: dict, b: dict, min_pairs: int = 2) -> tuple[Interval, int] | None:
     """Return the 95% interval of mean(a[k] - b[k]) over the keys both have, and their count.
 
     ``a`` and ``b`` map a pairing key (a seed; a (body, seed)) to a value. None for fewer than
-    two pairs.
+    ``min_pairs`` pairs (with ``min_pairs=1``, one pair gives its difference and nan bounds).
     """
     keys = sorted(set(a) & set(b))
-    if len(keys) < 2:
+    if len(keys) < max(min_pairs, 1):
         return None
     return interval95([a[k] - b[k] for k in keys]), len(keys)
 

@@ -41,7 +41,7 @@ from codesign_ros.fsutil import atomic_write_json
 from codesign_ros.plots import METHOD_COLORS, method_color
 from codesign_ros.policies import METHODS
 from codesign_ros.protocol import cost_curve, equal_compute
-from codesign_ros.stats import interval95
+from codesign_ros.stats import paired_interval95
 from codesign_ros.variants import canonical, method_of_config
 
 # The paper's best fitness after 500 robots per run, mean of 3 runs (from its Thrower-v0 table).
@@ -208,19 +208,29 @@ def _groups(runs: list[dict]):
         yield task, method, [r for r in runs if (r["task"], r["method"]) == (task, method)]
 
 
-def paired(group: list[dict], value: dict, base: str, key: str = "final_best") -> dict | None:
-    """Return the paired difference of ``group``'s runs to method ``base`` on the same seeds.
+def paired(mine: dict, base: dict) -> dict | None:
+    """Return the paired difference of ``mine`` to ``base``: {seed: value} each, same seeds.
 
-    ``value``: {(method, seed): the compared number}; ``group``: one method's runs (dicts with
-    method, seed and ``key``). {mean, low, high, n} of the per-seed differences (a 95%
-    t-interval; nan bounds for one seed), or None for ``base`` itself or no shared seed.
+    {mean, low, high, n}: the mean of the per-seed differences and its 95% t-interval (nan
+    bounds for one seed), or None where they share no seed.
     """
-    diffs = [r[key] - value[(base, r["seed"])] for r in group
-             if r["method"] != base and (base, r["seed"]) in value]
-    if not diffs:
+    got = paired_interval95(mine, base, min_pairs=1)
+    if got is None:
         return None
-    m, lo, hi = interval95(diffs)
-    return {"mean": m, "low": lo, "high": hi, "n": len(diffs)}
+    (m, lo, hi), n = got
+    return {"mean": m, "low": lo, "high": hi, "n": n}
+
+
+def against_baselines(method: str, values: dict) -> dict:
+    """Return {minus_mlp, minus_transfer} of ``method``: ``values`` {method: {seed: value}}.
+
+    Every method against `mlp`; the GATs also against `mlp-transfer` (the paper's claim is its
+    GATs above both MLP baselines, and ours is read against the stronger one).
+    """
+    mine = values[method]
+    return {"minus_mlp": None if method == "mlp" else paired(mine, values.get("mlp", {})),
+            "minus_transfer": None if method in BASELINES else
+            paired(mine, values.get("mlp-transfer", {}))}
 
 
 def _diff(d: dict | None, fmt: str = "+.3f") -> str:
@@ -240,18 +250,14 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                   f"{g['steps_per_update']} steps")
         finals = [r["final_best"] for r in group]
         paper = PAPER.get(task, {}).get(method)
-        finals_of = {(r["method"], r["seed"]): r["final_best"] for r in runs
-                     if r["task"] == task}
-        minus_mlp = paired(group, finals_of, "mlp")
-        # the paper's claim is its GATs above both MLP baselines; ours too is read against
-        # the stronger one, Harada & Iba's transfer
-        minus_transfer = None if method in BASELINES else \
-            paired(group, finals_of, "mlp-transfer")
+        finals_of = {}   # {method: {seed: final best}} on this task
+        for r in runs:
+            if r["task"] == task:
+                finals_of.setdefault(r["method"], {})[r["seed"]] = r["final_best"]
         fin.append({"task": task, "method": method, "seeds": sorted(r["seed"] for r in group),
                     "final_best_mean": float(np.mean(finals)),
                     "final_best_std": float(np.std(finals, ddof=1)) if len(finals) > 1
-                    else None, "final_best": finals, "minus_mlp": minus_mlp,
-                    "minus_transfer": minus_transfer,
+                    else None, "final_best": finals, **against_baselines(method, finals_of),
                     "paper": paper, "budget": budget,
                     "best_by_env_steps": [[int(np.mean(col)) for col in
                                            zip(*[r["env_steps_per_generation"] for r in group])],
@@ -326,17 +332,11 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                   f"{c['env_steps_per_s_per_worker']:.0f} | "
                   f"{c['sim_steps_per_s_per_worker']:.0f} | {system} |")
     cut = equal_compute(runs)
-    at = {}   # per task, {(method, seed): best at the budget}
+    at = {}   # per task, {method: {seed: best at the budget}}
     for e in cut:
-        at.setdefault(e["task"], {}).update(
-            {(e["method"], k): b for k, b in zip(e["seeds"], e["best_at_budget"])})
-    equal = []   # the cut, with the paired differences at the budget
-    for e in cut:
-        mine = [{"method": e["method"], "seed": k, "at": b}
-                for k, b in zip(e["seeds"], e["best_at_budget"])]
-        equal.append({**e, "minus_mlp": paired(mine, at[e["task"]], "mlp", key="at"),
-                      "minus_transfer": None if e["method"] in BASELINES else
-                      paired(mine, at[e["task"]], "mlp-transfer", key="at")})
+        at.setdefault(e["task"], {})[e["method"]] = dict(zip(e["seeds"], e["best_at_budget"]))
+    # the cut, with the paired differences at the budget
+    equal = [{**e, **against_baselines(e["method"], at[e["task"]])} for e in cut]
     md += ["", "### At equal compute", "",
            "A robot's cost is its training's core-seconds (robots.csv cpu_s; runs that predate "
            "it: the robot's wall time on its worker, marked *). Budget: the whole-run cost of "

@@ -86,18 +86,19 @@ def test_the_gats_are_read_against_both_mlp_baselines(summarized):
 
 def test_a_paired_difference_is_the_t_interval_of_the_per_seed_differences():
     summarize = _module("summarize_codesign")
-    value = {("mlp-transfer", 0): 1.0, ("mlp-transfer", 1): 2.0, ("mlp-transfer", 2): 3.0,
-             ("mlp-transfer", 7): 9.0}
-    group = [{"method": "gat-moments", "seed": k, "final_best": v}
-             for k, v in ((0, 2.0), (1, 2.5), (2, 6.0), (5, 1.0))]   # seed 5: no pair
-    d = summarize.paired(group, value, "mlp-transfer")
+    transfer = {0: 1.0, 1: 2.0, 2: 3.0, 7: 9.0}
+    ours = {0: 2.0, 1: 2.5, 2: 6.0, 5: 1.0}   # seeds 5 and 7: no pair
+    d = summarize.paired(ours, transfer)
     # differences 1.0, 0.5, 3.0: mean 1.5, sample std 1.3229; t(0.975, 2 dof) = 4.3027
     half = 4.3027 * 1.3229 / 3 ** 0.5
     assert d["n"] == 3 and d["mean"] == pytest.approx(1.5)
     assert (d["low"], d["high"]) == pytest.approx((1.5 - half, 1.5 + half), abs=1e-3)
-    assert summarize.paired(group, value, "mlp") is None
-    assert summarize.paired([{"method": "mlp-transfer", "seed": 0, "final_best": 1.0}], value,
-                            "mlp-transfer") is None
+    one = summarize.paired({5: 1.0, 7: 4.0}, transfer)   # one pair: its difference
+    assert one["n"] == 1 and one["mean"] == -5.0
+    assert summarize.paired({5: 1.0}, transfer) is None
+    against = summarize.against_baselines("mlp-transfer",
+                                          {"mlp": {0: 0.5}, "mlp-transfer": transfer})
+    assert against["minus_mlp"]["mean"] == 0.5 and against["minus_transfer"] is None
 
 
 def test_an_exported_folder_summarizes_as_its_run(summarized, tmp_path):
