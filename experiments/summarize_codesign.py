@@ -49,6 +49,9 @@ PAPER = {"Thrower-v0": {"gat-local": 6.258, "gat-global": 6.079, "mlp-transfer":
                         "mlp": 3.353}}
 # the two MLP baselines every GAT is read against (EvoGym's, and Harada & Iba's transfer)
 BASELINES = ("mlp", "mlp-transfer")
+# the seeds every task ran first; where more were added (to settle a difference, as
+# docs/results.md pre-registers), the summary gives these and all seeds side by side, no other
+FIRST_SEEDS = (0, 1, 2)
 # best.safetensors: the best robot's weights (about 100 kB), so that it replays to its fitness
 SMALL_FILES = ("config.json", "generations.jsonl", "best.json", "driver.json", "best.safetensors")
 COLUMNS = ("id", "parent", "born", "body", "fitness", "initial_return", "fresh_initial_return",
@@ -242,6 +245,23 @@ def _diff(d: dict | None, fmt: str = "+.3f") -> str:
     return f"{d['mean']:{fmt}} [{d['low']:{fmt}}, {d['high']:{fmt}}]"
 
 
+def reading(d: dict | None) -> str:
+    """Return whether a paired difference is decided: its interval above or below zero."""
+    if d is None or d["n"] < 2:
+        return ""
+    if d["low"] > 0:
+        return "above zero"
+    if d["high"] < 0:
+        return "below zero"
+    return f"open (half-width {(d['high'] - d['low']) / 2:.3f})"
+
+
+def first_seeds(values: dict) -> dict:
+    """Return ``values`` ({method: {seed: value}}) on FIRST_SEEDS only."""
+    return {m: {k: v for k, v in by_seed.items() if k in FIRST_SEEDS}
+            for m, by_seed in values.items()}
+
+
 def tables(runs: list[dict]) -> tuple[str, dict]:
     fin, jump, comp = [], [], []
     for task, method, group in _groups(runs):
@@ -258,6 +278,7 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                     "final_best_mean": float(np.mean(finals)),
                     "final_best_std": float(np.std(finals, ddof=1)) if len(finals) > 1
                     else None, "final_best": finals, **against_baselines(method, finals_of),
+                    "first_seeds": against_baselines(method, first_seeds(finals_of)),
                     "paper": paper, "budget": budget,
                     "best_by_env_steps": [[int(np.mean(col)) for col in
                                            zip(*[r["env_steps_per_generation"] for r in group])],
@@ -303,6 +324,22 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
         md.append(f"| {f['task']} | {f['method']} | {len(f['seeds'])} | "
                   f"{_ms(f['final_best'])} | {_diff(f['minus_mlp'])} | "
                   f"{_diff(f['minus_transfer'])} | {paper} | {f['budget']} |")
+    if any(r["seed"] not in FIRST_SEEDS for r in runs):
+        first = f"seeds {FIRST_SEEDS[0]}-{FIRST_SEEDS[-1]}"
+        md += ["", f"### {first.capitalize()} and all seeds", "",
+               f"Where a task has more seeds than the {len(FIRST_SEEDS)} it ran first: the paired "
+               "differences on those first seeds beside those on all its seeds (no other subset "
+               "is reported). Decided: the 95% interval lies above or below zero.", "",
+               f"| task | method | seeds | minus mlp: {first} | minus mlp: all seeds | "
+               f"minus mlp-transfer: {first} | minus mlp-transfer: all seeds |",
+               "|---|---|---|---|---|---|---|"]
+        for f in fin:
+            if f["method"] != "mlp":
+                md.append(f"| {f['task']} | {f['method']} | {len(f['seeds'])} | "
+                          f"{_diff(f['first_seeds']['minus_mlp'])} | "
+                          f"{_diff(f['minus_mlp'])} {reading(f['minus_mlp'])} | "
+                          f"{_diff(f['first_seeds']['minus_transfer'])} | "
+                          f"{_diff(f['minus_transfer'])} {reading(f['minus_transfer'])} |")
     md += ["", "### Jump-start in the co-design runs (mean ± sample std over robots)", "",
            "Children: initial = the return of the policy a child starts from (inherited, or "
            "fresh for mlp); fresh = the fresh policy the same job would have started from on "

@@ -101,6 +101,26 @@ def test_a_paired_difference_is_the_t_interval_of_the_per_seed_differences():
     assert against["minus_mlp"]["mean"] == 0.5 and against["minus_transfer"] is None
 
 
+def test_seeds_added_later_are_reported_beside_the_first_three(summarized):
+    # the smoke runs are seed 3, a seed added after 0-2: the summary shows the first seeds'
+    # differences (none here) beside all seeds', and no other subset
+    data = json.loads((summarized / "summary.json").read_text())
+    gat = {f["method"]: f for f in data["final"]}["gat-local"]
+    assert gat["first_seeds"] == {"minus_mlp": None, "minus_transfer": None}
+    md = (summarized / "summary.md").read_text()
+    assert "### Seeds 0-2 and all seeds" in md
+    summarize = _module("summarize_codesign")
+    values = {"mlp-transfer": {0: 1.0, 1: 2.0, 2: 3.0, 3: 1.0, 4: 2.0, 5: 3.0},
+              "gat-moments": {0: 3.0, 1: 2.5, 2: 6.0, 3: 2.0, 4: 3.5, 5: 4.5}}
+    first = summarize.against_baselines("gat-moments", summarize.first_seeds(values))
+    every = summarize.against_baselines("gat-moments", values)
+    assert first["minus_transfer"]["n"] == 3 and every["minus_transfer"]["n"] == 6
+    # differences 2, 0.5, 3 on seeds 0-2 (t with 2 dof: open); with 1, 1.5, 1.5: above zero
+    assert summarize.reading(first["minus_transfer"]).startswith("open (half-width")
+    assert summarize.reading(every["minus_transfer"]) == "above zero"
+    assert summarize.reading({"mean": -1.0, "low": -2.0, "high": -0.5, "n": 3}) == "below zero"
+
+
 def test_an_exported_folder_summarizes_as_its_run(summarized, tmp_path):
     # experiments/codesign.py exports each run as it finishes and the tables are made again
     # from the exported folders alone (robots.csv, no robots/): the same numbers
