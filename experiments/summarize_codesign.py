@@ -19,8 +19,8 @@ them into up to 0.0015 on Thrower-v0 and 0.06 on Carrier-v1.)
 
 OUT/summary.md and OUT/summary.json hold three tables: final best fitness per method and task
 (mean +- std over seeds, with the paper's numbers), the jump-start per method, and compute.
-OUT/glance.md is the README's table at a glance: final best and the difference to mlp, per
-method (rows) and task (columns).
+OUT/glance.md is the README's tables at a glance, one column per task: each method's final
+best, then the paired differences to mlp (every method) and to mlp-transfer (the GATs).
 """
 from __future__ import annotations
 
@@ -393,26 +393,34 @@ def tables(runs: list[dict]) -> tuple[str, dict]:
                                    "equal_compute": equal}
 
 
+# the table at a glance reads baselines, then the paper's GATs, then ours
+GLANCE_ORDER = ("mlp", "mlp-transfer", "gat-local", "gat-global", "gat-moments")
+
+
 def glance(final: list[dict]) -> str:
-    """Return the README's table at a glance: per method, per task final best and minus mlp."""
+    """Return the README's tables at a glance, one column per task.
+
+    First each method's final best (mean ± sample std over seeds); then the paired differences
+    that answer the claims: every method against `mlp`, every GAT against `mlp-transfer`.
+    """
     tasks = sorted({f["task"] for f in final})
-    order = {m: i for i, m in enumerate(METHODS)}
+    order = {m: i for i, m in enumerate(GLANCE_ORDER)}
     methods = sorted({f["method"] for f in final}, key=lambda m: (order.get(m, len(order)), m))
     cell = {(f["task"], f["method"]): f for f in final}
-    head = "| method | " + " | ".join(f"{t}: final best | {t}: minus `mlp` (95%)"
-                                       for t in tasks) + " |"
-    lines = [head, "|---|" + "---|---|" * len(tasks)]
+    head = "| {} | " + " | ".join(tasks) + " |"
+    rule = "|---|" + "---|" * len(tasks)
+    lines = [head.format("final best"), rule]
     for m in methods:
-        row = [f"`{m}`"]
-        for t in tasks:
-            f = cell.get((t, m))
-            if f is None:
-                row += ["—", "—"]
-                continue
-            d = f["minus_mlp"]
-            row += [f"{_ms(f['final_best'], '.2f')}",
-                    "—" if d is None else f"{d['mean']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}]"]
-        lines.append("| " + " | ".join(row) + " |")
+        lines.append(f"| `{m}` | " + " | ".join(
+            _ms(cell[(t, m)]["final_best"], ".2f") if (t, m) in cell else "—"
+            for t in tasks) + " |")
+    lines += ["", head.format("paired difference (95%)"), rule]
+    for m in methods:
+        for key, base in (("minus_mlp", "mlp"), ("minus_transfer", "mlp-transfer")):
+            if any(cell.get((t, m), {}).get(key) for t in tasks):
+                lines.append(f"| `{m}` minus `{base}` | " + " | ".join(
+                    _diff(cell[(t, m)][key], "+.2f") if (t, m) in cell else "—"
+                    for t in tasks) + " |")
     seeds = sorted({len(f["seeds"]) for f in final})
     return "\n".join(lines) + f"\n\n({'/'.join(map(str, seeds))} seeds per cell.)\n"
 

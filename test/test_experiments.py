@@ -84,6 +84,19 @@ def test_the_gats_are_read_against_both_mlp_baselines(summarized):
     assert f"{gat['minus_transfer']['mean']:+.3f} (1 seed)" in row
 
 
+def test_the_glance_reads_each_gat_against_both_baselines(summarized):
+    glance = (summarized / "glance.md").read_text()
+    assert "| final best | Thrower-v0 |" in glance
+    assert "| `gat-local` minus `mlp-transfer` |" in glance
+    assert "| `mlp-transfer` minus `mlp-transfer` |" not in glance and "| `mlp` minus" not in glance
+
+
+def test_the_readme_shows_the_committed_glance():
+    # the README's tables at a glance are the summary's file, not numbers typed in
+    glance = (ROOT / "results" / "codesign" / "glance.md").read_text()
+    assert glance in (ROOT / "README.md").read_text()
+
+
 def test_a_paired_difference_is_the_t_interval_of_the_per_seed_differences():
     summarize = _module("summarize_codesign")
     transfer = {0: 1.0, 1: 2.0, 2: 3.0, 7: 9.0}
