@@ -152,7 +152,11 @@ def _spin_until_exit(node, proc, got: dict, expected: int, timeout=60) -> int:
 def test_replay_republishes_a_bridge_recording_in_order(recorded, system, ros_here):
     path, messages = recorded
     got = _listen(ros_here, {f"{NS}/{leaf}": typ for leaf, typ in TYPES.items()})
-    proc = _replay(system, "replay", path, "--rate", "0.5", "--wait-subscribers", "1")
+    # the whole recording fits the topics' history (300 messages a topic): this process decodes
+    # MarkerArrays more slowly than replay sends them, and under load it lagged more than the
+    # default depth of 50 behind and lost the oldest
+    proc = _replay(system, "replay", path, "--rate", "0.5", "--wait-subscribers", "1",
+                   "--depth", "1000")
     assert _spin_until_exit(ros_here, proc, got, len(messages)) == 0, system.log("replay")
     for leaf, typ in TYPES.items():
         want = [m.message for m in messages if m.topic == f"{NS}/{leaf}"]
@@ -247,6 +251,8 @@ def test_corrupt_truncated_and_missing_recordings_exit_2_naming_the_file(recorde
     # the readable part of the truncated file is a prefix of the recording
     assert replay.run(["replay", str(truncated), "--allow-truncated", "--start", "99"]) == 2
     assert "past the recording's end" in capsys.readouterr().err
+    assert replay.run(["replay", str(truncated), "--allow-truncated", "--depth", "0"]) == 2
+    assert "--depth must be >= 1, got 0" in capsys.readouterr().err
     part = replay.load(truncated, allow_truncated=True)
     assert 0 < len(part) < len(messages)
     assert [(m.topic, m.log_time_ns) for m in part] == \

@@ -10,8 +10,9 @@ after playback began, where t0 is the log time of the first message played (``--
 skips the first S seconds of log time). The log times of a simulator_bridge recording are
 simulated time, so ``--rate 1`` plays a rollout at the simulator's own speed. ``--loop`` starts
 over at once after the last message. Messages are published as recorded (their header stamps
-untouched), on reliable, volatile topics (depth 50). Discovery follows the environment
-(ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE).
+untouched), on reliable, volatile topics of history depth 50 (``--depth N``: a subscriber that
+lags more than N messages behind on a topic loses the oldest of them). Discovery follows the
+environment (ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE).
 
 A missing, corrupt or truncated file ends with exit status 2 and a message naming the file; of
 a truncated one (its writer died) it says how much is readable, which ``--allow-truncated``
@@ -27,8 +28,9 @@ from collections import Counter
 from pathlib import Path
 
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .common import RELIABLE, run_node
+from .common import run_node
 from .recording import RecordedMessage, RecordingError, read_recording, recording_metadata
 
 PROG = "replay"
@@ -55,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
                         help="before playing, wait until every replayed topic has N "
                              "subscribers")
+    parser.add_argument("--depth", type=int, default=50, metavar="N",
+                        help="history depth of each republished topic (reliable, keep last): "
+                             "a subscriber lagging more than N messages behind loses the "
+                             "oldest (default 50)")
     parser.add_argument("--allow-truncated", action="store_true",
                         help="play the readable part of a recording cut short (no footer)")
     parser.add_argument("--rerun", action="store_true",
@@ -100,6 +106,8 @@ def schedule(messages: list[RecordedMessage], opts) -> list[tuple[float, Recorde
     """(seconds after playback start, message) of everything to play, in file order."""
     if not (opts.rate > 0 and opts.rate < float("inf")):
         raise ReplayError(f"--rate must be a positive number, got {opts.rate}")
+    if not opts.depth >= 1:
+        raise ReplayError(f"--depth must be >= 1, got {opts.depth}")
     if not opts.start >= 0:
         raise ReplayError(f"--start must be >= 0 s, got {opts.start}")
     if not messages:
@@ -135,9 +143,11 @@ class Replay(Node):
         self.finished, self.exit_code = False, 0
         self.plan, self.opts = plan, opts
         self.pubs = {}
+        qos = QoSProfile(depth=opts.depth, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
         for _, m in plan:
             if m.topic not in self.pubs:
-                self.pubs[m.topic] = self.create_publisher(type(m.message), m.topic, RELIABLE)
+                self.pubs[m.topic] = self.create_publisher(type(m.message), m.topic, qos)
         self.index, self.loops, self.sent = 0, 0, 0
         self.waiting_since = time.monotonic()
         self.started: float | None = None
