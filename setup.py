@@ -16,7 +16,7 @@ setup(
         (f"share/{PACKAGE}/msg_schemas", glob("msg_schemas/*.json")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
-    package_data={PACKAGE: ["data/*.yaml"]},
+    package_data={PACKAGE: ["data/*.yaml", "data/*.xml"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="codesign_ros developers",

@@ -3,14 +3,17 @@
 Two processes on a private domain: this one plays the manager (publishes a safetensors blob
 on /codesign/job_weights with the manager's QoS and waits for it on /codesign/results), a
 child plays the worker (checks the blob's sha256 as a worker does, then sends it back). Blobs
-of 100 KB and 1 MB (an actor-critic's tensors padded to size), 30 round trips each.
+of 100 KB and 1 MB (an actor-critic's tensors padded to size), 30 round trips each. Both run
+DDS as the nodes do (UDP only, codesign_ros/data/fastdds_udp.xml), or with
+``--fastdds-defaults`` on Fast DDS's own defaults (shared memory between the two).
 
-    python bench/bench_blob.py [--trips 30]
+    python bench/bench_blob.py [--trips 30] [--fastdds-defaults]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -27,8 +30,15 @@ def echo() -> None:
     import rclpy
     from std_msgs.msg import UInt8MultiArray
 
-    from codesign_ros.nodes.common import JOB_WEIGHTS, LATCHED, RELIABLE, RESULTS
+    from codesign_ros.nodes.common import (
+        JOB_WEIGHTS,
+        LATCHED,
+        RELIABLE,
+        RESULTS,
+        use_node_transports,
+    )
     from codesign_ros.wire import check_blob
+    use_node_transports()
     rclpy.init()
     node = rclpy.create_node("bench_blob_echo")
     pub = node.create_publisher(UInt8MultiArray, RESULTS, RELIABLE)
@@ -62,9 +72,13 @@ def blob_of(size: int) -> bytes:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trips", type=int, default=30)
+    ap.add_argument("--fastdds-defaults", action="store_true",
+                    help="Fast DDS's own transports (shared memory), not the nodes' UDP")
     args = ap.parse_args(argv)
-    nodes = Nodes(Path(tempfile.mkdtemp(prefix="bench_blob_")), domain=74)
-    nodes.use_here()
+    transports = {"FASTRTPS_DEFAULT_PROFILES_FILE": ""} if args.fastdds_defaults else {}
+    nodes = Nodes(Path(tempfile.mkdtemp(prefix="bench_blob_")), domain=74, **transports)
+    os.environ.update(transports)
+    nodes.use_here()  # this process on the nodes' transports too (before rclpy.init)
     import rclpy
     from std_msgs.msg import UInt8MultiArray
 

@@ -6,12 +6,17 @@ message each way per batched step of 4 environments); the results are identical,
 is the price of the wire. After an untimed warm-up through the bridge, rounds alternate the
 order; the ratio of the medians is reported.
 
-    python bench/bench_bridge.py [--updates 6] [--rounds 3] [--method mlp]
+DDS runs as the nodes run it, on UDP only (codesign_ros/data/fastdds_udp.xml), this
+process included; with ``--fastdds-defaults``, on Fast DDS's own defaults (shared memory between
+the processes of a host), to compare the two wires' ratios.
+
+    python bench/bench_bridge.py [--updates 6] [--rounds 3] [--method mlp] [--fastdds-defaults]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -29,9 +34,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--updates", type=int, default=6)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--method", default="mlp")
+    ap.add_argument("--fastdds-defaults", action="store_true",
+                    help="Fast DDS's own transports (shared memory), not the nodes' UDP")
     args = ap.parse_args(argv)
-    nodes = Nodes(Path(tempfile.mkdtemp(prefix="bench_bridge_")), domain=71)
-    nodes.use_here()
+    transports = {"FASTRTPS_DEFAULT_PROFILES_FILE": ""} if args.fastdds_defaults else {}
+    nodes = Nodes(Path(tempfile.mkdtemp(prefix="bench_bridge_")), domain=71, **transports)
+    os.environ.update(transports)
+    nodes.use_here()  # this process on the nodes' transports too (before rclpy.init)
     import rclpy
     import torch
 
@@ -69,6 +78,7 @@ def main(argv=None) -> dict:
     assert fitness["local"] == fitness["bridge"], fitness  # the same science, bit for bit
     local, bridge = statistics.median(times["local"]), statistics.median(times["bridge"])
     return {"method": args.method, "updates": args.updates, "env_steps": cfg.total_steps,
+            "transport": "fastdds-defaults" if args.fastdds_defaults else "nodes (UDP)",
             "local_s": [round(t, 2) for t in times["local"]],
             "bridge_s": [round(t, 2) for t in times["bridge"]],
             "ratio": round(bridge / local, 3), "fitness": fitness["local"]}

@@ -500,6 +500,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", default="", help="write the figures here as JSON")
     ap.add_argument("--tmp", default="", help="folder for the runs and logs (default: temp)")
     args = ap.parse_args(argv)
+    from codesign_ros.nodes.common import use_node_transports
+    use_node_transports()  # this process and its load generators (spawned), as the nodes
     sizes = list(zip((int(w) for w in args.workers.split(",")),
                      (int(p) for p in args.population.split(","))))
     tmp = Path(args.tmp or tempfile.mkdtemp(prefix="bench_manager_load_"))

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from codesign_ros.nodes.common import use_node_transports
 from codesign_ros.nodes.processes import NodeProcesses
 
 # DDS discovery stays on this machine, on ROS domains of the test run's own (README, the system
@@ -31,6 +32,7 @@ def _next_domain() -> int:
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["ROS_DOMAIN_ID"] = str(_next_domain())
+use_node_transports()  # this process's rclpy on the nodes' transports (docs/robustness.md)
 
 PAPER_TASKS = ("Pusher-v1", "Thrower-v0", "Carrier-v1", "Catcher-v0")
 

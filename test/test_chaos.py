@@ -110,6 +110,28 @@ def _garbage(node, rng):
     return send
 
 
+def _shared_memory_maps(pid: int) -> set[str]:
+    """The Fast DDS shared-memory files (its ports and segments) process ``pid`` has mapped."""
+    with open(f"/proc/{pid}/maps") as maps:
+        return {line.split()[-1] for line in maps if "/dev/shm/fastrtps_" in line}
+
+
+def test_nodes_talk_udp_only_unless_told_otherwise(system):
+    # the kills below once left a manager alive and deaf (docs/robustness.md, "Transport"): a
+    # node opens no shared-memory port (what other processes would write into), and a user's
+    # own Fast DDS profile stands. Each node alone on the domain: a node maps the ports of the
+    # peers it writes to as well.
+    for name, env, ports in (("udp", {}, False),
+                             ("shm", {"FASTRTPS_DEFAULT_PROFILES_FILE": ""}, True)):
+        proc = system.start(name, "simulator_bridge", f"bridge_name:={name}",
+                            "evaluate_best:=false", env=env)  # "": Fast DDS's own defaults
+        system.wait_log(name, "ready on")
+        mapped = _shared_memory_maps(proc.pid)
+        assert any("fastrtps_port" in f for f in mapped) == ports, (name, mapped)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0, system.log(name)
+
+
 @pytest.mark.slow
 def test_twenty_kills_and_a_stranger_change_nothing(system, ros_here, tmp_path):
     import rclpy

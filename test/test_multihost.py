@@ -100,7 +100,7 @@ def _rx_bytes(ns: str, dev: str) -> int:
 @pytest.mark.processes
 def test_worker_in_another_namespace_trains_the_run(two_hosts, tmp_path):
     # DDS over UDP to the other namespace's address only (each namespace has its own loopback)
-    nodes = NodeProcesses(tmp_path, 10 + os.getpid() % 80, FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+    nodes = NodeProcesses(tmp_path, 10 + os.getpid() % 80)
     try:
         # `ip netns exec` execs the node: the PID is the node's own
         nodes.start("manager", "evolution_manager", "config:=config/smoke.yaml",
@@ -132,8 +132,7 @@ def test_two_hosts_of_workers_serve_two_runs_of_a_third_from_one_pool(smoke_refe
             return {"prefix": ("ip", "netns", "exec", hosts[h][0]),
                     "env": {"ROS_STATIC_PEERS": peers}}
 
-        nodes = NodeProcesses(tmp_path, 10 + os.getpid() % 80,
-                              FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+        nodes = NodeProcesses(tmp_path, 10 + os.getpid() % 80)
         try:
             for ns, seed in (("/r1", 0), ("/r2", 1)):  # host a: two runs
                 nodes.start(f"manager{ns[1:]}", "evolution_manager", f"config:={SMOKE}",

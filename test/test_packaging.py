@@ -39,6 +39,9 @@ def test_colcon_installs_the_ament_index_marker_and_share_files(install):
         assert (share / "codesign_ros" / "config" / name).is_file()
     assert (share / "codesign_ros" / "msg_schemas" / "generation_report.schema.json").is_file()
     assert (share / "codesign_ros" / "launch" / "codesign.launch.py").is_file()
+    # the nodes' Fast DDS profile (UDP only) travels with the package
+    site = next((install / "lib").glob("python3.*/site-packages"))
+    assert (site / "codesign_ros" / "data" / "fastdds_udp.xml").is_file()
 
 
 def test_the_installed_executable_runs(install):
@@ -59,6 +62,7 @@ def test_the_installed_nodes_start(install, tmp_path):
         assert os.access(lib / exe, os.X_OK), exe
     site = next((install / "lib").glob("python3.*/site-packages"))
     env = dict(os.environ, PYTHONPATH=str(site), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)  # the installed node finds its own profile
     log = tmp_path / "bridge.log"
     proc = subprocess.Popen([str(lib / "simulator_bridge")], env=env, cwd=tmp_path,
                             stdout=open(log, "w"), stderr=subprocess.STDOUT)

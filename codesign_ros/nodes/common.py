@@ -1,9 +1,11 @@
 """Names, QoS and the start-up/shutdown shape every node shares."""
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -109,14 +111,38 @@ def _typed_text(name: str, argv: list[str]) -> str | None:
     return text
 
 
+# What each node takes its DDS traffic on, unless the user's environment names a Fast DDS profile
+# file: UDP only (data/fastdds_udp.xml). Fast DDS's default, and all that rmw_fastrtps
+# allows with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (where FASTDDS_BUILTIN_TRANSPORTS is not
+# read), also opens a shared-memory port per participant in /dev/shm, written by every process
+# of the host and checked only by timeouts; with peers killed by SIGKILL on a busy machine such a
+# port could stop delivering while its node lived (docs/robustness.md, "Transport").
+PROFILE = Path(__file__).resolve().parent.parent / "data" / "fastdds_udp.xml"
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def use_node_transports(environ=os.environ) -> str | None:
+    """Point Fast DDS at the nodes' profile in ``environ`` unless a profile file is named there.
+
+    Return the profile file Fast DDS will read (None: its own defaults, for a variable set to
+    the empty string).
+    """
+    for name in PROFILE_VARIABLES:
+        if name in environ:
+            return environ[name] or None
+    environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(PROFILE)
+    return str(PROFILE)
+
+
 def run_node(make_node, args=None) -> int:
     """Spin a node until it finishes or SIGINT/SIGTERM arrives.
 
     Then let it close (give leases back, save) while the context is still up, and shut down
-    without a traceback.
+    without a traceback. DDS runs on the nodes' transports (``use_node_transports``).
     """
     stop = []
     _ARGV[:] = list(sys.argv if args is None else args)
+    use_node_transports()  # before rclpy.init: Fast DDS reads it when it makes the participant
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous = {s: signal.signal(s, lambda *_: stop.append(True))
                 for s in (signal.SIGINT, signal.SIGTERM)}

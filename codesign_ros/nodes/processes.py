@@ -59,9 +59,14 @@ class NodeProcesses:
             time.sleep(0.05)
 
     def use_here(self) -> None:
-        """Let this process's own rclpy join the same domain (call before rclpy.init)."""
+        """Let this process's rclpy join the nodes' domain, on their transports.
+
+        Call it before rclpy.init.
+        """
+        from codesign_ros.nodes.common import use_node_transports
         os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                           ROS_DOMAIN_ID=self.env["ROS_DOMAIN_ID"])
+        use_node_transports()
 
     def stop_all(self, timeout: float = 30) -> list[str]:
         """Stop every process still running; return the names that needed SIGKILL."""
