@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -77,7 +76,6 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     transports = {"FASTRTPS_DEFAULT_PROFILES_FILE": ""} if args.fastdds_defaults else {}
     nodes = Nodes(Path(tempfile.mkdtemp(prefix="bench_blob_")), domain=74, **transports)
-    os.environ.update(transports)
     nodes.use_here()  # this process on the nodes' transports too (before rclpy.init)
     import rclpy
     from std_msgs.msg import UInt8MultiArray

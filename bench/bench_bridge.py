@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import tempfile
 import time
@@ -39,7 +38,6 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     transports = {"FASTRTPS_DEFAULT_PROFILES_FILE": ""} if args.fastdds_defaults else {}
     nodes = Nodes(Path(tempfile.mkdtemp(prefix="bench_bridge_")), domain=71, **transports)
-    os.environ.update(transports)
     nodes.use_here()  # this process on the nodes' transports too (before rclpy.init)
     import rclpy
     import torch

@@ -63,9 +63,10 @@ class NodeProcesses:
 
         Call it before rclpy.init.
         """
-        from codesign_ros.nodes.common import use_node_transports
+        from codesign_ros.nodes.common import PROFILE_VARIABLES, use_node_transports
         os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                          ROS_DOMAIN_ID=self.env["ROS_DOMAIN_ID"])
+                          ROS_DOMAIN_ID=self.env["ROS_DOMAIN_ID"],
+                          **{k: self.env[k] for k in PROFILE_VARIABLES if k in self.env})
         use_node_transports()
 
     def stop_all(self, timeout: float = 30) -> list[str]:
