@@ -90,6 +90,23 @@ def _switched_hosts(names: str):
                 subprocess.run(["ip", "link", "del", left], capture_output=True)
 
 
+def _must_cross(run, worker: str | None = None) -> tuple[int, int]:
+    """Bytes that had to cross a link in ``run`` (robots trained by ``worker``, or all): the
+    trained weight blobs the manager stored, exactly as they arrived; and the tensor data of
+    the inherited weights sent to the worker (an inheriting child's blob has its trained
+    blob's tensors: same names, shapes and dtypes)."""
+    results = inherited = 0
+    for meta in (run / "robots").glob("*.json"):
+        robot = json.loads(meta.read_text())
+        if worker is not None and robot["worker"] != worker:
+            continue
+        blob = meta.with_suffix(".safetensors").read_bytes()
+        results += len(blob)
+        if robot["parent"] is not None:
+            inherited += len(blob) - 8 - int.from_bytes(blob[:8], "little")
+    return results, inherited
+
+
 def _rx_bytes(ns: str, dev: str) -> int:
     """Bytes received on ``dev`` (sysfs shows the devices of the namespace one runs in)."""
     return int(subprocess.run(["ip", "netns", "exec", ns, "cat",
@@ -104,7 +121,7 @@ def test_worker_in_another_namespace_trains_the_run(two_hosts, tmp_path):
     try:
         # `ip netns exec` execs the node: the PID is the node's own
         nodes.start("manager", "evolution_manager", "config:=config/smoke.yaml",
-                    f"output_dir:={tmp_path / 'run'}", "robots:=3", "population_size:=3",
+                    f"output_dir:={tmp_path / 'run'}", "robots:=4", "population_size:=3",
                     prefix=("ip", "netns", "exec", NS_A), env={"ROS_STATIC_PEERS": ADDR_B})
         nodes.start("worker", "trainer_worker", "worker_name:=host-b",
                     prefix=("ip", "netns", "exec", NS_B), env={"ROS_STATIC_PEERS": ADDR_A})
@@ -112,11 +129,13 @@ def test_worker_in_another_namespace_trains_the_run(two_hosts, tmp_path):
     finally:
         nodes.stop_all(timeout=20)
     run = tmp_path / "run"
-    assert json.loads((run / "summary.json").read_text())["robots_trained"] == 3
+    assert json.loads((run / "summary.json").read_text())["robots_trained"] == 4
     robots = [json.loads(p.read_text()) for p in (run / "robots").glob("*.json")]
-    assert [r["worker"] for r in robots] == ["host-b"] * 3
-    # the weights and results really crossed the link
-    assert _rx_bytes(NS_A, VETH_A) > 10_000 and _rx_bytes(NS_B, VETH_B) > 10_000
+    assert [r["worker"] for r in robots] == ["host-b"] * 4
+    # the results and the inherited weights really crossed the link
+    results, inherited = _must_cross(run)
+    assert inherited > 0  # gat-local: the fourth robot, a child, inherits
+    assert _rx_bytes(NS_A, VETH_A) >= results and _rx_bytes(NS_B, VETH_B) >= inherited
 
 
 @pytest.mark.processes
@@ -160,8 +179,12 @@ def test_two_hosts_of_workers_serve_two_runs_of_a_third_from_one_pool(smoke_refe
     assert served == {"/r1": budget, "/r2": budget}, stats  # each robot trained once
     for h in "bc":
         assert "Traceback" not in nodes.log(f"worker-{h}")
-    # the weights (to both workers: every inheriting job's) and the results crossed the links
-    assert all(v > 10_000 for v in rx.values()), rx
+    # the results (to host a) and each job's inherited weights (to its worker) crossed the links
+    assert rx["a"] >= sum(_must_cross(out[ns])[0] for ns in out), rx
+    for h in "bc":
+        inherited = sum(_must_cross(out[ns], f"host-{h}")[1] for ns in out)
+        assert rx[h] >= inherited, (h, inherited, rx)
+    assert sum(_must_cross(out[ns])[1] for ns in out) > 0
     busy = sum(s["busy_s"] for s in stats.values()) / sum(s["alive_s"] for s in stats.values())
     print(f"\nthree hosts, two runs, one pool of 2: busy {busy:.1%}; jobs "
           f"{ {h: s['jobs_by_run'] for h, s in stats.items()} }")
