@@ -39,10 +39,15 @@ def to_bytes(model: ActorCritic, metadata: dict[str, str] | None = None) -> byte
     return st_save(tensors, metadata=meta)
 
 
+def data_section(blob: bytes) -> bytes:
+    """Return a safetensors blob's data section: the tensors' bytes, all after the header."""
+    n = int.from_bytes(blob[:8], "little")
+    return blob[8 + n:]
+
+
 def data_sha256(blob: bytes) -> str:
     """sha256 of a safetensors blob's data section (all after the header)."""
-    n = int.from_bytes(blob[:8], "little")
-    return hashlib.sha256(blob[8 + n:]).hexdigest()
+    return hashlib.sha256(data_section(blob)).hexdigest()
 
 
 def read_metadata(data: bytes, what: str = "weight blob") -> dict[str, str]:

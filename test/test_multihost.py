@@ -10,6 +10,7 @@ from contextlib import contextmanager
 
 import pytest
 
+from codesign_ros import weights
 from codesign_ros.config import load_config
 from codesign_ros.evolution import run_codesign
 from codesign_ros.nodes.processes import NodeProcesses
@@ -103,7 +104,7 @@ def _must_cross(run, worker: str | None = None) -> tuple[int, int]:
         blob = meta.with_suffix(".safetensors").read_bytes()
         results += len(blob)
         if robot["parent"] is not None:
-            inherited += len(blob) - 8 - int.from_bytes(blob[:8], "little")
+            inherited += len(weights.data_section(blob))
     return results, inherited
 
 
