@@ -73,9 +73,16 @@ class Watch:
         self.statuses[ns].append((now, status))
 
     def waiting(self, namespaces, start, end) -> bool:
-        """Whether one of ``namespaces`` had a job queued, unfinished, between the two times."""
-        return any(s["queued"] and not s["finished"] for ns in namespaces
-                   for t, s in self.statuses[ns] if start <= t <= end)
+        """Whether one of ``namespaces`` had a job queued, unfinished, between the two times: in
+        the status in force at ``start`` (the last one heard by then) or in one heard before
+        ``end``. Statuses come once a second and most gaps between two jobs are shorter, so the
+        statuses heard inside the gap alone would often say nothing of it."""
+        for ns in namespaces:
+            before = [s for t, s in self.statuses[ns] if t <= start][-1:]
+            during = [s for t, s in self.statuses[ns] if start < t <= end]
+            if any(s["queued"] and not s["finished"] for s in before + during):
+                return True
+        return False
 
 
 @pytest.mark.slow
@@ -227,7 +234,8 @@ def test_a_pool_survives_a_killed_manager_a_killed_worker_and_a_run_that_ends(
     print(f"\npool of 2 workers, 3 runs, manager /f1 killed twice, {killed_worker} killed in "
           f"job {killed_job} of /f2: busy {pool['busy_fraction']:.1%} of the workers' lives, "
           f"{pool['window_busy_fraction']:.1%} from the first claim to the last result; "
-          f"longest a worker was idle while /f2 or /f3 had a job queued: {max(gaps):.1f} s")
+          f"longest a worker was idle while /f2 or /f3 had a job queued: {max(gaps):.1f} s, of "
+          f"{len(gaps)} such gaps")
 
 
 
